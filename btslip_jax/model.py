@@ -1,0 +1,140 @@
+"""A walking model: body, hip controller, optional step-to-step policy and solver settings."""
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from btslip_jax.body import Body
+from btslip_jax.controllers import FMCH, NMF, Preflex
+
+
+class Model(eqx.Module):
+    """Everything that defines one simulated walker.
+
+    body: Table 2 parameters. controller: FMCH, NMF or Preflex. policy: None or a callable
+    module U = policy(S) applied at each mid-stance (adaptive nmF). speed: the target mid-stance
+    speed of the stability rule, m/s. The solver settings are static (changing them recompiles):
+    rtol/atol of the adaptive Tsit5 step, the time limit of one phase (s), the step budget of one
+    phase, and the autodiff mode ("forward": jacfwd/jvp work; "reverse": jax.grad works).
+    """
+
+    body: Body
+    controller: FMCH | NMF | Preflex
+    policy: eqx.Module | None = None
+    speed: float = 1.0
+    name: str = eqx.field(static=True, default="fmch")
+    rtol: float = eqx.field(static=True, default=1e-8)
+    atol: float = eqx.field(static=True, default=1e-9)
+    max_phase_time: float = eqx.field(static=True, default=1.5)
+    max_steps: int = eqx.field(static=True, default=4096)
+    adjoint: str = eqx.field(static=True, default="forward")
+
+
+_BODY_KEYS = ("m", "J", "r_h", "L0", "g", "mu", "k_N")
+_SOLVER_KEYS = ("rtol", "atol", "max_phase_time", "max_steps", "adjoint", "speed")
+_POSITIVE = ("m", "J", "L0", "g", "k_N", "rtol", "atol", "max_phase_time", "max_steps", "speed")
+
+
+def _check_finite(name, value):
+    a = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+
+
+def _split(overrides, keys):
+    return {k: overrides.pop(k) for k in list(overrides) if k in keys}
+
+
+def _validate(body_kw, solver_kw):
+    for name, value in {**body_kw, **solver_kw}.items():
+        if name == "adjoint":
+            if value not in ("forward", "reverse"):
+                raise ValueError(f"adjoint must be 'forward' or 'reverse', got {value!r}")
+            continue
+        _check_finite(name, value)
+        if name in _POSITIVE and not float(np.min(value)) > 0:
+            raise ValueError(f"{name} must be > 0, got {value!r}")
+    if "r_h" in body_kw and not 0 <= float(body_kw["r_h"]) < 0.5:
+        raise ValueError(f"r_h must be in [0, 0.5) m, got {body_kw['r_h']!r}")
+    if "mu" in body_kw and not 0 <= float(body_kw["mu"]) <= 1:
+        raise ValueError(f"mu must be in [0, 1], got {body_kw['mu']!r}")
+
+
+def _make(name, controller, body_kw, solver_kw):
+    return Model(body=Body(**body_kw), controller=controller, name=name, **solver_kw)
+
+
+def fmch(**overrides) -> Model:
+    """FMCH walker (paper §2.2.2, eq. 2.15) with Table 2 and MODEL.md's G = 0.26, phi_h0 = pi.
+
+    Keyword overrides: any Body field (m, J, r_h, L0, g, mu, k_N), the FMCH fields G (m/rad)
+    and phi_h0 (rad), and the Model solver fields (rtol, atol, max_phase_time, max_steps,
+    adjoint, speed).
+    """
+    overrides = dict(overrides)
+    body_kw = _split(overrides, _BODY_KEYS)
+    solver_kw = _split(overrides, _SOLVER_KEYS)
+    ctrl_kw = _split(overrides, ("G", "phi_h0"))
+    if overrides:
+        raise TypeError(f"fmch() got unknown parameters: {sorted(overrides)}")
+    _validate(body_kw, solver_kw)
+    for k, v in ctrl_kw.items():
+        _check_finite(k, v)
+    if "G" in ctrl_kw and float(ctrl_kw["G"]) < 0:
+        raise ValueError(f"G must be >= 0 m/rad, got {ctrl_kw['G']!r}")
+    return _make("fmch", FMCH(**ctrl_kw), body_kw, solver_kw)
+
+
+_MUSCLE_KEYS = ("phi_ref", "G", "L_mtu0", "r0", "F_max", "l_opt", "v_max_rel", "STIM0", "w",
+                "c", "N", "kappa", "rho")
+
+
+def nmf(*, dynamics=True, **overrides) -> Model:
+    """nmF walker (paper §2.1.2, §2.2.2) with Table 3 as the default parameter set.
+
+    Muscle overrides are named MUSCLE_FIELD, e.g. HAM_phi_ref (rad), RF_G (1/N), HAM_w; a
+    bare muscle field (w, N, kappa, ...) sets both muscles. T (activation time constant, s) and
+    dP (feedback delay, s). dynamics=False makes activation quasi-static (no neural states).
+    Body and solver overrides as in `fmch`.
+    """
+    overrides = dict(overrides)
+    body_kw = _split(overrides, _BODY_KEYS)
+    solver_kw = _split(overrides, _SOLVER_KEYS)
+    neural_kw = _split(overrides, ("T", "dP"))
+    both = _split(overrides, _MUSCLE_KEYS)
+    per = {m: {**both} for m in ("RF", "HAM")}
+    for key in list(overrides):
+        head, _, field = key.partition("_")
+        if head in per and field in _MUSCLE_KEYS:
+            per[head][field] = overrides.pop(key)
+    if overrides:
+        raise TypeError(f"nmf() got unknown parameters: {sorted(overrides)}")
+    _validate(body_kw, solver_kw)
+    for k, v in {**neural_kw, **{f"{m}_{f}": v for m, d in per.items() for f, v in d.items()}}.items():
+        _check_finite(k, v)
+        if k.split("_")[-1] in ("T", "dP", "F_max", "l_opt", "r0", "w", "kappa", "rho") or k in (
+            "T", "dP"
+        ):
+            if not float(v) > 0:
+                raise ValueError(f"{k} must be > 0, got {v!r}")
+        if k.endswith("_G") and float(v) < 0:
+            raise ValueError(f"{k} must be >= 0 1/N, got {v!r}")
+    ctrl = NMF(dynamics=dynamics, **neural_kw)
+    for m, fields in per.items():
+        muscle = getattr(ctrl, m)
+        for f, v in fields.items():
+            muscle = eqx.tree_at(lambda mu, f=f: getattr(mu, f), muscle, jnp.asarray(v, float))
+        ctrl = eqx.tree_at(lambda c, m=m: getattr(c, m), ctrl, muscle)
+    return _make("nmf", ctrl, body_kw, solver_kw)
+
+
+def replace(model: Model, **changes) -> Model:
+    """A copy of `model` with top-level fields changed (e.g. adjoint="reverse", rtol=1e-6)."""
+    import dataclasses
+
+    return dataclasses.replace(model, **changes)
+
+
+DEG = math.pi / 180.0

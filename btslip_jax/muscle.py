@@ -1,0 +1,68 @@
+"""Hill-type contractile element of the hip muscles (paper §2.1.2, eqs. 2.7-2.13, Table 3).
+
+Only the CE of each muscle-tendon unit is modelled (no tendon): the CE length is the MTU length.
+"""
+
+import equinox as eqx
+import jax.numpy as jnp
+
+
+class Muscle(eqx.Module):
+    """One hip muscle (RF or HAM) with its reflex (eq. 2.16); SI units, angles in rad.
+
+    `sign` is +1 for a muscle that lengthens with hip extension (RF) and -1 for one that
+    shortens (HAM), as in eq. 2.10. It is static (not differentiated).
+    """
+
+    phi_ref: float  # reference hip angle of eq. 2.10, rad
+    G: float  # reflex gain on the leg force, 1/N
+    L_mtu0: float = 0.11  # MTU reference length, m
+    r0: float = 0.1  # constant moment arm, m
+    F_max: float = 2000.0  # maximum isometric force, N
+    l_opt: float = 0.111  # optimum CE length, m
+    v_max_rel: float = -12.0  # maximum shortening velocity, l_opt/s (negative: shortening)
+    STIM0: float = 0.01  # stimulation bias, dimensionless
+    w: float = 0.2  # width of the force-length bell, dimensionless
+    c: float = float(jnp.log(0.05))  # force-length constant, dimensionless
+    N: float = 1.5  # eccentric force enhancement, dimensionless
+    kappa: float = 5.0  # curvature constant, dimensionless
+    rho: float = 0.5  # pennation factor, dimensionless
+    sign: int = eqx.field(static=True, default=1)
+
+    @property
+    def v_max(self):
+        """Maximum shortening velocity, m/s (negative)."""
+        return self.v_max_rel * self.l_opt
+
+    def length(self, phi_h):
+        """CE length from the hip angle (eq. 2.10), m."""
+        return self.L_mtu0 + self.sign * self.rho * self.r0 * (phi_h - self.phi_ref)
+
+    def velocity(self, phid_h):
+        """CE velocity from the hip angular velocity, m/s (negative: shortening)."""
+        return self.sign * self.rho * self.r0 * phid_h
+
+    def force_length(self, l):
+        """f_l (eq. 2.8): 1 at l_opt, exp(c) = 0.05 at |l - l_opt| = w l_opt; dimensionless."""
+        return jnp.exp(self.c * jnp.abs((l - self.l_opt) / (self.l_opt * self.w)) ** 3)
+
+    def force_velocity(self, v):
+        """f_v (eq. 2.9), both branches, continuous at v = 0; dimensionless, >= 0.
+
+        Each branch is evaluated on its own half-line only, so neither its value nor its
+        gradient can be NaN where the other branch applies.
+        """
+        vs = jnp.minimum(v, 0.0)  # shortening half-line
+        vl = jnp.maximum(v, 0.0)  # lengthening half-line
+        short = (self.v_max - vs) / (self.v_max + self.kappa * vs)
+        long = self.N + (self.N - 1.0) * (self.v_max + vl) / (7.56 * self.kappa * vl - self.v_max)
+        return jnp.where(v < 0.0, jnp.maximum(short, 0.0), long)
+
+    def force(self, A, phi_h, phid_h):
+        """CE force F = A F_max f_l f_v (eq. 2.7), N."""
+        l = self.length(phi_h)
+        return A * self.F_max * self.force_length(l) * self.force_velocity(self.velocity(phid_h))
+
+    def stimulation(self, F_leg):
+        """Saturated stimulation Sat(STIM0 + G F_leg) (eq. 2.16), in [0.01, 1]."""
+        return jnp.clip(self.STIM0 + self.G * F_leg, 0.01, 1.0)
