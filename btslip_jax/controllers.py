@@ -5,6 +5,8 @@ its touchdown to the hip torque tau (N m) that the leg exerts on the trunk (posi
 phi). Neural states, where a controller has them, are per leg: Float[n_neural].
 """
 
+import math
+
 import equinox as eqx
 import jax.numpy as jnp
 
@@ -40,8 +42,12 @@ class FMCH(eqx.Module):
         return eqx.tree_at(lambda c: c.G, self, U[0])
 
 
+HAM_PHI_REF_TABLE3 = 3.246  # rad, Table 3 as printed
+HAM_PHI_REF = 2 * math.pi - HAM_PHI_REF_TABLE3  # rad, the same angle read on the hip's other side
+
+
 def _ham():
-    return Muscle(phi_ref=3.246, G=0.936 / 2000.0, sign=-1)
+    return Muscle(phi_ref=HAM_PHI_REF, G=0.936 / 2000.0, sign=-1)
 
 
 def _rf():
@@ -51,6 +57,8 @@ def _rf():
 class NMF(eqx.Module):
     """Neuromuscular FMCH: RF and HAM driven by positive leg-force feedback (eq. 2.16).
 
+    Defaults are Table 3, except the HAM reference angle, read on the other side of the hip
+    (2 pi - 3.246 rad; docs/model.md gives the reason and the evidence).
     Neural state per leg z = (F_d, A_RF, A_HAM): the delayed leg force (N; the delay dP as a
     first-order lag, MODEL.md) and the two activations (T dA/dt = Sat(STIM) - A).
     With `dynamics=False` the activation is quasi-static, A = Sat(STIM0 + G F_s), no states.

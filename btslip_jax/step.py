@@ -127,6 +127,7 @@ class PhaseResult(NamedTuple):
     y: tuple
     cause: jnp.ndarray
     sol: dfx.Solution
+    ph: Phase
 
 
 def solve_phase(model, y0, t0, ph: Phase, primary, primary_up, stance, skip, dense=False):
@@ -178,7 +179,7 @@ def solve_phase(model, y0, t0, ph: Phase, primary, primary_up, stance, skip, den
     cause = jnp.where(cause == 0, fallen(body, y_end[0]), cause)
     bad = cause != 0
     y_end = jax.tree.map(lambda a, b: jnp.where(bad, a, b), y0, y_end)
-    return PhaseResult(jnp.where(bad, t0, t_end), y_end, cause, sol)
+    return PhaseResult(jnp.where(bad, t0, t_end), y_end, cause, sol, ph)
 
 
 class StepInfo(NamedTuple):
@@ -211,7 +212,8 @@ def step(model, S, U=None, clock=None, push=None, alive=True, dense=False):
 
     S: Float[5] section state (xd m/s, y m, yd m/s, phi rad, phid rad/s). U: this step's
     controller gains (None: the model's). clock: time since the stance leg's touchdown, s.
-    push: None or the trunk rate phid (rad/s) set at this step's touchdown. alive: false runs
+    push: None or the trunk rate phid (rad/s) set at this step's touchdown (NaN: no push).
+    alive: false runs
     a zero-length step (for lanes that have already failed).
     Returns (S_next, StepInfo, phases) where phases holds the three PhaseResults.
     """
@@ -232,7 +234,7 @@ def step(model, S, U=None, clock=None, push=None, alive=True, dense=False):
     q1 = r1.y[0]
     x_b = body.hip(q1)[0] + body.L0 * jnp.cos(body.attack_angle(q1))
     if push is not None:
-        q1 = q1.at[5].set(push)
+        q1 = q1.at[5].set(jnp.where(jnp.isnan(push), q1[5], push))
     y1 = (q1, r1.y[1], r1.y[2])
 
     dead2 = dead | (r1.cause != 0)

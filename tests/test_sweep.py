@@ -21,12 +21,15 @@ N_STEPS = 300
 def logistic_cell(cell):
     """Final state, orbit mean and last two states of a logistic map (one cell)."""
 
-    def step(x, _):
+    def step(carry, _):
+        x, total = carry
         x = cell["r"] * x * (1.0 - x)
-        return x, x
+        return (x, total + x), x
 
-    x, orbit = jax.lax.scan(step, cell["x0"], None, length=N_STEPS)
-    return {"x": x, "mean": orbit.mean(), "tail": orbit[-2:]}
+    # elementwise only (the running sum lives in the carry): results are independent of the
+    # batch shape, so chunked/sharded runs can be compared bitwise with a direct vmap
+    (x, total), orbit = jax.lax.scan(step, (cell["x0"], 0.0 * cell["x0"]), None, length=N_STEPS)
+    return {"x": x, "mean": total / N_STEPS, "tail": orbit[-2:]}
 
 
 FN = jax.vmap(logistic_cell)
@@ -110,7 +113,8 @@ def test_resume_after_interrupt(tmp_path):
     ckpt = tmp_path / "ckpt"
     with pytest.raises(KeyboardInterrupt):
         sweep(FN, inputs, chunk_size=50, checkpoint=ckpt, meta=meta, progress=interrupt_after(2))
-    assert sorted(p.name for p in ckpt.glob("chunk_*.npz")) == ["chunk_000000.npz", "chunk_000001.npz"]
+    done = sorted(p.name for p in ckpt.glob("chunk_*.npz"))
+    assert done == ["chunk_000000.npz", "chunk_000001.npz"]
     assert not list(ckpt.glob(".*tmp*"))
     manifest = json.loads((ckpt / "manifest.json").read_text())
     assert manifest["chunk_size"] == 50 and manifest["meta"] == meta

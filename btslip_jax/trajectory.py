@@ -1,0 +1,71 @@
+"""Dense trajectories of a walk: time, body state, GRFs and hip torques for plots."""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from btslip_jax.step import forces
+
+
+class Trajectory(NamedTuple):
+    """Samples of a walk in the world frame; legs by physical leg (0 starts as stance).
+
+    t: Float[n] s; q: Float[n 6] (x, y, phi, xd, yd, phid); grf: Float[n 2 2] per leg (x, y),
+    N; tau: Float[n 2] hip torque on the trunk, N m; phi_h: Float[n 2] hip angle, rad;
+    power: Float[n 2] hip power phid_h tau, W; contact: Float[n 2]; foot: Float[n 2] foot x, m;
+    A: Float[n 2 k] neural states per leg (empty for FMCH); step: Int[n] step index.
+    """
+
+    t: jnp.ndarray
+    q: jnp.ndarray
+    grf: jnp.ndarray
+    tau: jnp.ndarray
+    phi_h: jnp.ndarray
+    power: jnp.ndarray
+    contact: jnp.ndarray
+    foot: jnp.ndarray
+    z: jnp.ndarray
+    step: jnp.ndarray
+
+
+def sample_step(model, phases, t_offset, x_offset, k, n):
+    """Sample the three phases of step k (n points each) into world-frame arrays."""
+
+    def one(r):
+        sol, ph = r.sol, r.ph
+        t0 = sol.t0
+        ts = jnp.linspace(t0, r.t, n)
+        moved = r.t > t0
+        ys = jax.vmap(lambda t: jax.tree.map(lambda a, b: jnp.where(moved, a, b),
+                                             sol.evaluate(t), r.y))(ts)
+
+        def at(t, y):
+            legs, tau, Fx, Fy = forces(model.body, y, t, ph)
+            return tau, jnp.stack([Fx, Fy], -1), legs.phi_h, legs.phid_h * tau
+
+        tau, grf, phi_h, power = jax.vmap(at)(ts, ys)
+        nn = ys[1].shape[-1]
+        return ts, ys[0], grf, tau, phi_h, power, jnp.broadcast_to(ph.contact, (n, 2)), \
+            jnp.broadcast_to(ph.foot, (n, 2)), ys[1].reshape(n, 2, nn)
+
+    parts = [one(r) for r in phases]
+    t, q, grf, tau, phi_h, power, contact, foot, z = (jnp.concatenate(p) for p in zip(*parts))
+    swap = (k % 2) == 1  # local leg 0 is physical leg k % 2
+
+    def phys(a):
+        return jnp.where(swap, a[:, ::-1], a)
+
+    q = q.at[:, 0].add(x_offset)
+    return Trajectory(
+        t=t + t_offset,
+        q=q,
+        grf=phys(grf),
+        tau=phys(tau),
+        phi_h=phys(phi_h),
+        power=phys(power),
+        contact=phys(contact),
+        foot=phys(foot + x_offset),
+        z=phys(z),
+        step=jnp.full(t.shape, k),
+    )
