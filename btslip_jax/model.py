@@ -91,6 +91,9 @@ _MUSCLE_KEYS = ("phi_ref", "G", "L_mtu0", "r0", "F_max", "l_opt", "v_max_rel", "
                 "c", "N", "kappa", "rho")
 
 
+_POSITIVE_NEURAL = ("T", "dP", "max", "opt", "r0", "w", "kappa", "rho")
+
+
 def nmf(*, dynamics=True, **overrides) -> Model:
     """nmF walker (paper §2.1.2, §2.2.2) with Table 3 as the default parameter set.
 
@@ -112,14 +115,13 @@ def nmf(*, dynamics=True, **overrides) -> Model:
     if overrides:
         raise TypeError(f"nmf() got unknown parameters: {sorted(overrides)}")
     _validate(body_kw, solver_kw)
-    for k, v in {**neural_kw, **{f"{m}_{f}": v for m, d in per.items() for f, v in d.items()}}.items():
+    named = {**neural_kw, **{f"{m}_{f}": v for m, d in per.items() for f, v in d.items()}}
+    for k, v in named.items():
         _check_finite(k, v)
-        if k.split("_")[-1] in ("T", "dP", "F_max", "l_opt", "r0", "w", "kappa", "rho") or k in (
-            "T", "dP"
-        ):
-            if not float(v) > 0:
-                raise ValueError(f"{k} must be > 0, got {v!r}")
-        if k.endswith("_G") and float(v) < 0:
+        field = k.rpartition("_")[2] if k not in ("T", "dP") else k
+        if field in _POSITIVE_NEURAL and not float(v) > 0:
+            raise ValueError(f"{k} must be > 0, got {v!r}")
+        if field == "G" and float(v) < 0:
             raise ValueError(f"{k} must be >= 0 1/N, got {v!r}")
     ctrl = NMF(dynamics=dynamics, **neural_kw)
     for m, fields in per.items():

@@ -50,7 +50,8 @@ def sample_step(model, phases, t_offset, x_offset, k, n):
             jnp.broadcast_to(ph.foot, (n, 2)), ys[1].reshape(n, 2, nn)
 
     parts = [one(r) for r in phases]
-    t, q, grf, tau, phi_h, power, contact, foot, z = (jnp.concatenate(p) for p in zip(*parts))
+    cols = (jnp.concatenate(p) for p in zip(*parts, strict=True))
+    t, q, grf, tau, phi_h, power, contact, foot, z = cols
     swap = (k % 2) == 1  # local leg 0 is physical leg k % 2
 
     def phys(a):
