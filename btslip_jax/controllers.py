@@ -109,11 +109,14 @@ class NMF(eqx.Module):
         return jnp.stack([F_s, self.RF.stimulation(F_s), self.HAM.stimulation(F_s)])
 
     def gains(self):
-        """The per-step control input U = (G_HAM, G_RF), 1/N (paper eq. 2.19)."""
-        return jnp.stack([jnp.asarray(self.HAM.G, float), jnp.asarray(self.RF.G, float)])
+        """The per-step control input U = (g_HAM, g_RF) = (G_HAM, G_RF) F_max, the gains of
+        Table 3 in units of F_max (0.936, 0.624; dimensionless, as in the paper's Fig. 5c)."""
+        return jnp.stack([jnp.asarray(self.HAM.G * self.HAM.F_max, float),
+                          jnp.asarray(self.RF.G * self.RF.F_max, float)])
 
     def with_gains(self, U):
-        return eqx.tree_at(lambda c: (c.HAM.G, c.RF.G), self, (U[0], U[1]))
+        return eqx.tree_at(lambda c: (c.HAM.G, c.RF.G), self,
+                           (U[0] / self.HAM.F_max, U[1] / self.RF.F_max))
 
 
 class Preflex(eqx.Module):
@@ -121,11 +124,13 @@ class Preflex(eqx.Module):
 
     t_table: Float[n] time since touchdown, s; A_table: Float[n 2] (A_RF, A_HAM) at those
     times, held at its last value after the recorded stance. No leg-force feedback.
+    t_mid: time since touchdown of the stance leg at the gait's mid-stance section, s.
     """
 
     nmf: NMF
     t_table: jnp.ndarray
     A_table: jnp.ndarray
+    t_mid: float
 
     n_neural = 0
 

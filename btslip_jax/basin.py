@@ -1,0 +1,164 @@
+"""Basins of attraction (paper §3.4, Fig. 8): many walks in one vectorized, chunked sweep."""
+
+import math
+import platform
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from btslip_jax.gait import find_gait
+from btslip_jax.perturb import rotate_trunk
+from btslip_jax.sweep import sweep
+from btslip_jax.walk import walk
+
+DEG = math.pi / 180.0
+
+
+def paper_grid():
+    """The paper's grid (MODEL.md): phi 60..120 deg by 1 deg (61), phid -200..150 deg/s by
+    0.1 rad/s (62). Returns (phi: Float[61], phid: Float[62]) in rad and rad/s."""
+    phi = np.arange(60, 121) * DEG
+    phid = -200 * DEG + 0.1 * np.arange(62)
+    return phi, phid
+
+
+GRIDS = {
+    "paper": paper_grid,
+    "coarse": lambda: (np.arange(60, 121, 4) * DEG, -200 * DEG + 0.3 * np.arange(21)),
+    "fine": lambda: (np.linspace(60, 120, 601) * DEG, np.linspace(-200, 150, 611) * DEG),
+}
+
+
+class Basin(NamedTuple):
+    """Per-cell results on a (phi, phid) grid, arrays of shape (n_phi, n_phid).
+
+    phi rad, phid rad/s; stable bool; steps: steps survived; cause: failure code (CAUSES);
+    final_speed m/s; area: stable area in deg x deg/s (cells x cell size); fraction: stable
+    share of the cells; meta: parameters, grid, versions, timings.
+    """
+
+    phi: np.ndarray
+    phid: np.ndarray
+    stable: np.ndarray
+    steps: np.ndarray
+    cause: np.ndarray
+    final_speed: np.ndarray
+    area: float
+    fraction: float
+    meta: dict
+
+
+def walk_cells(model, S0, steps=50, rule="settled", target_speed=None):
+    """Walk every row of S0: Float[B 5] -> dict of Bool/Int/Float[B] (stable, steps, cause,
+    final_speed). One vmapped call; any perturbation direction (full section states)."""
+
+    def one(S):
+        w = walk(model, S, steps, rule=rule, target_speed=target_speed)
+        return {"stable": w.stable, "steps": w.n_steps, "cause": w.cause,
+                "final_speed": w.final_speed}
+
+    return jax.vmap(one)(S0)
+
+
+def model_meta(model):
+    """JSON-able description of a model: its name, static settings and every numeric leaf."""
+    leaves = jax.tree_util.tree_leaves_with_path(model)
+    params = {jax.tree_util.keystr(k): np.asarray(v).tolist() for k, v in leaves}
+    return {"name": model.name, "rtol": model.rtol, "atol": model.atol,
+            "max_phase_time": model.max_phase_time, "params": params}
+
+
+def sweep_states(model, S0, steps=50, *, rule="settled", target_speed=None, chunk_size=None,
+                 checkpoint=None, progress=True, meta=None):
+    """Walk a batch of section states S0: Float[N 5] in memory-bounded, sharded, resumable
+    chunks (see btslip_jax.sweep). Returns (dict of np arrays [N], sweep info)."""
+    S0 = np.asarray(S0, float)
+    if S0.ndim != 2 or S0.shape[1] != 5:
+        raise ValueError(f"S0 must have shape (N, 5), got {S0.shape}")
+    fn = jax.jit(lambda S: walk_cells(model, S, steps, rule, target_speed))
+    meta = {**(meta or {}), "model": model_meta(model), "steps": steps, "rule": rule,
+            "target_speed": target_speed}
+    return sweep(fn, S0, chunk_size=chunk_size, checkpoint=checkpoint, meta=meta,
+                 progress=progress, label=f"basin {model.name}")
+
+
+def basin(model, phi=None, phid=None, steps=50, *, gait=None, rule="settled", chunk_size=None,
+          checkpoint=None, progress=True):
+    """Basin of attraction over the grid phi x phid (rad, rad/s; default the paper's).
+
+    Each cell starts at the model's mid-stance fixed point with the trunk rotated about the hip
+    to phi and its rate set to phid (MODEL.md), and is stable if the `steps`-step walk is
+    stable by `rule` with the gait's speed as target.
+    """
+    dphi, dphid = paper_grid()
+    phi = dphi if phi is None else np.atleast_1d(np.asarray(phi, float))
+    phid = dphid if phid is None else np.atleast_1d(np.asarray(phid, float))
+    gait = find_gait(model) if gait is None else gait
+    P, PD = np.meshgrid(phi, phid, indexing="ij")
+    S0 = np.asarray(jax.vmap(lambda a, b: rotate_trunk(model, jnp.asarray(gait.S), a, b))(
+        P.ravel(), PD.ravel()))
+    t0 = time.perf_counter()
+    out, info = sweep_states(
+        model, S0, steps, rule=rule, target_speed=gait.speed, chunk_size=chunk_size,
+        checkpoint=checkpoint, progress=progress,
+        meta={"phi": phi.tolist(), "phid": phid.tolist(), "gait_S": np.asarray(gait.S).tolist()})
+    shape = P.shape
+    stable = out["stable"].reshape(shape)
+    cell = _step(phi) / DEG * _step(phid) / DEG
+    meta = {
+        "model": model_meta(model), "steps": steps, "rule": rule, "gait_S": gait.S.tolist(),
+        "gait_speed": gait.speed, "phi_deg": (phi / DEG).tolist(),
+        "phid_deg_s": (phid / DEG).tolist(), "wall_s": time.perf_counter() - t0,
+        "sweep": {k: v for k, v in info.items() if isinstance(v, int | float | str)},
+        "versions": versions(),
+    }
+    return Basin(phi=phi, phid=phid, stable=stable, steps=out["steps"].reshape(shape),
+                 cause=out["cause"].reshape(shape),
+                 final_speed=out["final_speed"].reshape(shape),
+                 area=float(stable.sum() * cell), fraction=float(stable.mean()), meta=meta)
+
+
+def _step(x):
+    return float(np.mean(np.diff(x))) if len(x) > 1 else 1.0 * DEG
+
+
+def versions():
+    """Versions of the numerical stack and the machine, for saved results."""
+    import diffrax
+    import equinox
+
+    return {"jax": jax.__version__, "diffrax": diffrax.__version__,
+            "equinox": equinox.__version__, "numpy": np.__version__,
+            "python": platform.python_version(), "machine": platform.platform(),
+            "processor": platform.processor(), "devices": [str(d) for d in jax.devices()]}
+
+
+def save_basin(b: Basin, path):
+    """Save a Basin as PATH.npz (arrays) and PATH.json (area, fraction, meta)."""
+    import json
+    from pathlib import Path
+
+    path = Path(path).with_suffix("")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path.with_suffix(".npz"), phi=b.phi, phid=b.phid, stable=b.stable, steps=b.steps,
+             cause=b.cause, final_speed=b.final_speed)
+    summary = {"area_deg2_s": b.area, "stable_fraction": b.fraction, **b.meta}
+    path.with_suffix(".json").write_text(json.dumps(summary, indent=1))
+    return path
+
+
+def load_basin(path) -> Basin:
+    """Inverse of save_basin."""
+    import json
+    from pathlib import Path
+
+    path = Path(path).with_suffix("")
+    a = np.load(path.with_suffix(".npz"))
+    s = json.loads(path.with_suffix(".json").read_text())
+    meta = {k: v for k, v in s.items() if k not in ("area_deg2_s", "stable_fraction")}
+    return Basin(phi=a["phi"], phid=a["phid"], stable=a["stable"], steps=a["steps"],
+                 cause=a["cause"], final_speed=a["final_speed"], area=s["area_deg2_s"],
+                 fraction=s["stable_fraction"], meta=meta)
