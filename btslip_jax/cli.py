@@ -149,7 +149,7 @@ def find_model_gait(args):
     from btslip_jax.gait import find_gait
 
     model = make_model(args)
-    progress(f"finding the {args.model} gait at {args.speed} m/s (first run compiles, ~1 min)...")
+    progress(f"finding gait ({args.model}, {args.speed} m/s; compiling takes up to a minute)...")
     return model, find_gait(model, args.speed)
 
 
@@ -172,7 +172,8 @@ def add_walk_args(p):
                    help="initial trunk angle, degrees, in (0, 180) (default: the gait's)")
     p.add_argument("--phid", type=finite_float, default=None, metavar="DEG_PER_S",
                    help="initial trunk rate, deg/s (default: the gait's)")
-    p.add_argument("--steps", type=positive_int, default=50, help="steps to walk, >= 1 (default 50)")
+    p.add_argument("--steps", type=positive_int, default=50,
+                   help="steps to walk, >= 1 (default 50)")
     p.add_argument("--rule", choices=RULES, default="settled",
                    help="stability reading of MODEL.md (default settled)")
 

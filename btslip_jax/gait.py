@@ -56,14 +56,17 @@ def neutral_speed(model):
     return isinstance(model.controller, FMCH)
 
 
-def find_gait(model, speed=1.0, *, S0=None, U=None, tol=None, max_iter=30, pin_speed=None):
+def find_gait(model, speed=1.0, *, S0=None, U=None, tol=None, max_iter=30, pin_speed=None,
+              warmup=8):
     """The periodic gait of `model` near the mid-stance speed `speed` (m/s).
 
     Newton on P(S) - S = 0 with dP/dS from `jax.jacfwd`. Where the map has a neutral speed
     direction (FMCH; pin_speed=None decides by the controller, or set it), xd is pinned to
     `speed` and the other four components solved in least squares (Gauss-Newton); otherwise
     all five are unknowns and the gait's speed is an outcome (nmF), `speed` only seeds it.
-    tol: bound on max |P(S) - S| (default 0.05 rtol of the model, the integration noise floor).
+    Without S0 the search starts from a generic upright state and first walks `warmup` steps
+    towards the orbit. tol: bound on max |P(S) - S| (default 0.05 rtol of the model, the
+    integration noise floor).
     Raises RuntimeError naming the failure cause when a step fails or Newton does not converge.
     """
     speed = float(speed)
@@ -76,6 +79,13 @@ def find_gait(model, speed=1.0, *, S0=None, U=None, tol=None, max_iter=30, pin_s
         S = S.at[0].set(speed)
     U = model.controller.gains() if U is None else jnp.asarray(U, float)
     free = np.arange(1, 5) if pin else np.arange(5)
+    for _ in range(0 if S0 is not None else warmup):  # walk towards the orbit before Newton
+        r, _, cause = _residual_and_jacobian(model, S, U)
+        if int(cause) != 0:
+            break
+        S = S + r
+        if pin:
+            S = S.at[0].set(speed)
     for _ in range(max_iter):
         r, J, cause = _residual_and_jacobian(model, S, U)
         if int(cause) != 0:

@@ -19,10 +19,11 @@ import optimistix as optx
 from btslip_jax.controllers import Preflex
 from btslip_jax.legs import grf, leg
 
-CAUSES = ("none", "low_com", "trunk", "flight", "timeout", "solver")
+CAUSES = ("none", "low_com", "trunk", "flight", "timeout", "solver", "no_midstance")
 """Failure causes by code: 0 none; 1 CoM below L0/2; 2 trunk angle outside (0.1, pi - 0.1);
 3 the only stance leg unloads in single support; 4 a phase did not reach its event in time;
-5 the solver failed."""
+5 the solver failed; 6 the trailing leg takes off only after the hip has passed the leading
+foot, so the step has no single-support mid-stance (the section of MODEL.md does not exist)."""
 
 TRUNK_MARGIN = 0.1  # rad, MODEL.md's trunk limits (0.1, pi - 0.1)
 
@@ -246,7 +247,7 @@ def step(model, S, U=None, clock=None, push=None, alive=True, dense=False):
     past = _c_section(r2.t, r2.y, (body, ph3)) > 0  # hip already past the new foot
     r3 = solve_phase(model, r2.y, r2.t, ph3, _c_section, True, 1, dead3 | past, dense)
     cause = jnp.where(dead, 0, jnp.where(r1.cause != 0, r1.cause, jnp.where(
-        r2.cause != 0, r2.cause, jnp.where(past & ~dead3, 4, r3.cause))))
+        r2.cause != 0, r2.cause, jnp.where(past & ~dead3, 6, r3.cause))))
 
     q3 = r3.y[0]
     S_next = jnp.stack([q3[3], q3[1], q3[4], q3[2], q3[5]])

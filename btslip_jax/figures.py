@@ -1,0 +1,161 @@
+"""Figures of the paper (Figs. 4-8) from raw experiment results (dicts of numpy arrays).
+
+Each function takes the raw results of one experiment (btslip_jax.reproduce) and a PNG path.
+matplotlib is imported inside the functions (Agg backend), so the library runs without it.
+"""
+
+import numpy as np
+
+STYLE = {
+    "fmch": dict(color="k", marker="*", markevery=12, label="FMCH"),
+    "nmf": dict(color="tab:blue", ls="--", label="nmF"),
+    "adaptive": dict(color="tab:red", label="adaptive nmF"),
+    "preflex": dict(color="tab:green", ls=":", label="preflex"),
+    "Q100": dict(color="tab:purple", label="Q = 100 I, R = I"),
+    "QR1": dict(color="tab:red", ls="--", label="Q = R = I"),
+    "R100": dict(color="tab:orange", ls=":", label="Q = I, R = 100 I"),
+}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return path
+
+
+def fig4_gait(gaits, path):
+    """Fig. 4: one stride from touchdown: CoM vertical displacement, hip torque / BW,
+    horizontal and vertical GRF / BW; toe-off marked by dots."""
+    plt = _plt()
+    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    for name, g in gaits.items():
+        st = STYLE[name]
+        pct = g["pct"]
+        series = [g["dy"] * 100, g["tau_bw"], g["grf_x_bw"], g["grf_y_bw"]]
+        for a, y in zip(ax.flat, series, strict=True):
+            a.plot(pct, y, **st)
+            i = int(np.argmin(np.abs(pct - g["toe_off_pct"])))
+            a.plot(pct[i], y[i], "o", color=st["color"], ms=7)
+    titles = ["(a) CoM vertical displacement from touchdown (cm)", "(b) hip torque / BW (m)",
+              "(c) horizontal GRF / BW", "(d) vertical GRF / BW"]
+    for a, t in zip(ax.flat, titles, strict=True):
+        a.set_title(t, fontsize=10)
+        a.set_xlabel("stride (%)")
+        a.grid(alpha=0.3)
+    ax[0, 0].legend()
+    return _save(fig, path)
+
+
+def fig5_push(push, path):
+    """Fig. 5: trunk angle and rate after the push, gains and hip energy per stride."""
+    plt = _plt()
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7))
+    for name, r in push.items():
+        st = {k: v for k, v in STYLE[name].items() if k != "markevery"} | {"marker": None}
+        ax[0, 0].plot(r["t"], r["phi"], **st)
+        ax[0, 1].plot(r["t"], r["phid"], **st)
+        n = np.arange(1, len(r["energy"]) + 1)
+        ax[1, 1].plot(n, r["energy"], marker="o", ms=3, **{k: v for k, v in st.items()
+                                                           if k != "marker"})
+        if name in ("nmf", "adaptive"):
+            g = r["gains"]
+            ax[1, 0].plot(n[: len(g)], g[:, 0], marker="s", ms=3, color=st["color"],
+                          label=f"HAM ({st['label']})")
+            ax[1, 0].plot(n[: len(g)], g[:, 1], marker="^", ms=3, color=st["color"], ls=":",
+                          label=f"RF ({st['label']})")
+    for a in ax[0]:
+        a.axvline(next(iter(push.values()))["t_push"], color="gray", lw=0.8)
+        a.set_xlabel("time (s)")
+    ax[0, 0].set_ylabel("trunk angle (deg)")
+    ax[0, 1].set_ylabel("trunk rate (deg/s)")
+    ax[1, 0].set_ylabel("reflex gain (x F_max)")
+    ax[1, 1].set_ylabel("hip energy per stride (J)")
+    for a in ax[1]:
+        a.set_xlabel("stride")
+    for a in ax.flat:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def fig6_phase(push, path):
+    """Fig. 6: phase portraits (phi, phid) after the push."""
+    plt = _plt()
+    names = [n for n in ("fmch", "nmf", "adaptive") if n in push]
+    fig, ax = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4), sharex=True,
+                           sharey=True, squeeze=False)
+    for a, name in zip(ax[0], names, strict=True):
+        r = push[name]
+        after = r["t"] >= r["t_push"]
+        a.plot(r["phi"][after], r["phid"][after], color=STYLE[name]["color"], lw=0.8)
+        a.plot(r["phi"][~after], r["phid"][~after], color="gray", lw=2, label="before push")
+        a.set_title(STYLE[name]["label"])
+        a.set_xlabel("trunk angle (deg)")
+        a.grid(alpha=0.3)
+    ax[0, 0].set_ylabel("trunk rate (deg/s)")
+    ax[0, 0].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def fig7_qr(qr, path):
+    """Fig. 7: adaptive nmF with three (Q, R): trunk angle and rate, peak power and energy."""
+    plt = _plt()
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7))
+    for name, r in qr.items():
+        st = {k: v for k, v in STYLE[name].items() if k != "markevery"}
+        ax[0, 0].plot(r["t"], r["phi"], **st)
+        ax[0, 1].plot(r["t"], r["phid"], **st)
+        n = np.arange(1, len(r["energy"]) + 1)
+        ax[1, 0].plot(n, r["peak_power"], marker="o", ms=3, **st)
+        ax[1, 1].plot(n, r["energy"], marker="o", ms=3, **st)
+    labels = [("time (s)", "trunk angle (deg)"), ("time (s)", "trunk rate (deg/s)"),
+              ("stride", "peak hip power (W)"), ("stride", "hip energy per stride (J)")]
+    for a, (x, y) in zip(ax.flat, labels, strict=True):
+        a.set_xlabel(x)
+        a.set_ylabel(y)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def fig8_basin(basins, path):
+    """Fig. 8: basins of attraction side by side (stable cells filled)."""
+    plt = _plt()
+    names = list(basins)
+    fig, ax = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4), sharey=True,
+                           squeeze=False)
+    for a, name in zip(ax[0], names, strict=True):
+        b = basins[name]
+        phi, phid = b["phi_deg"], b["phid_deg_s"]
+        a.pcolormesh(phi, phid, b["stable"].T.astype(float), cmap="Blues", vmin=0, vmax=1.3,
+                     shading="nearest")
+        a.set_title(f"{STYLE[name]['label']}: area {float(b['area']):.0f} deg$^2$/s")
+        a.set_xlabel("initial trunk angle (deg)")
+        a.grid(alpha=0.3)
+    ax[0, 0].set_ylabel("initial trunk rate (deg/s)")
+    return _save(fig, path)
+
+
+def fig_torque(torque, path):
+    """nmF hip torque over a stance next to the FMCH law evaluated on the same trajectory."""
+    plt = _plt()
+    fig, a = plt.subplots(figsize=(6, 4))
+    a.plot(torque["pct"], torque["tau_nmf"], color="tab:blue", label="nmF (muscles)")
+    a.plot(torque["pct"], torque["tau_fmch"], color="k", ls="--", label="FMCH law, same motion")
+    a.set_xlabel("stance (%)")
+    a.set_ylabel("hip torque (N m)")
+    a.set_title(f"correlation {float(torque['corr']):.2f}, RMS diff "
+                f"{float(torque['rms']):.1f} N m", fontsize=10)
+    a.grid(alpha=0.3)
+    a.legend()
+    return _save(fig, path)

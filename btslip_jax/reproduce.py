@@ -1,0 +1,249 @@
+"""Reproduce the paper end to end: run every experiment, cache raw results, write the report.
+
+`reproduce(out, preset)` runs the experiments (gaits, push recovery, Q/R study, basins, virtual
+pivot point), each saved as raw numbers under out/raw/NAME.npz with its parameters and a cache
+key in out/raw/NAME.json; a rerun with the same preset reuses finished experiments. `report(out)`
+rebuilds every figure and out/report.md (claims table) from the raw files alone.
+"""
+
+import functools
+import hashlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from btslip_jax.report import report
+from btslip_jax.results import save_raw
+
+DEG = math.pi / 180.0
+VERSION = "0.1.0"
+
+PRESETS = {
+    "quick": {"grid": "coarse", "strides": 12, "samples": 20, "basin_steps": 50,
+              "basin_rtol": 1e-6, "basin_atol": 1e-8},
+    "paper": {"grid": "paper", "strides": 20, "samples": 30, "basin_steps": 50,
+              "basin_rtol": 1e-6, "basin_atol": 1e-8},
+}
+"""quick: the coarse basin grid (16 x 21 cells instead of 61 x 62) and 12 strides of push
+recovery instead of 20; paper: the paper's grids and 20 strides. Basins use rtol 1e-6 (on 1024
+paper-grid FMCH cells no cell changes its verdict against rtol 1e-8); everything else runs at
+the models' default rtol 1e-8."""
+
+
+def log(msg):
+    print(f"[reproduce] {msg}", file=sys.stderr, flush=True)
+
+
+class Context:
+    """Models and gaits shared by the experiments of one run, built on first use."""
+
+    @functools.cached_property
+    def fmch(self):
+        from btslip_jax import fmch
+
+        return fmch()
+
+    @functools.cached_property
+    def nmf(self):
+        from btslip_jax import nmf
+
+        return nmf()
+
+    @functools.cached_property
+    def fmch_gait(self):
+        from btslip_jax.gait import find_gait
+
+        log("finding the FMCH gait at 1 m/s")
+        return find_gait(self.fmch, 1.0)
+
+    @functools.cached_property
+    def nmf_gait(self):
+        from btslip_jax.gait import find_gait
+
+        log("finding the nmF gait")
+        return find_gait(self.nmf)
+
+    @functools.cache  # noqa: B019 - one Context per run
+    def adaptive(self, q=1.0, r=1.0):
+        from btslip_jax.adaptive import with_lqr
+
+        log(f"designing the LQR (Q = {q:g} I, R = {r:g} I)")
+        return with_lqr(self.nmf, self.nmf_gait, q * np.eye(5), r * np.eye(2))[0]
+
+    @functools.cached_property
+    def preflex(self):
+        from btslip_jax.preflex import preflex
+
+        log("recording the nmF activations for preflex")
+        return preflex(self.nmf, self.nmf_gait)
+
+    def model(self, name):
+        return {"fmch": self.fmch, "nmf": self.nmf, "adaptive": self.adaptive(),
+                "preflex": self.preflex}[name]
+
+    def gait(self, name):
+        return self.fmch_gait if name == "fmch" else self.nmf_gait
+
+
+# ---- experiments: each returns a nested dict of numpy arrays and scalars -------------------
+
+
+def stride_profile(model, gait, samples):
+    """One stride from a touchdown to the next of the same leg: Fig. 4's series."""
+    import jax
+
+    from btslip_jax.walk import walk_jit
+
+    w = walk_jit(model, jnp.asarray(gait.S), 3, dense=samples, rule="survive")
+    tr = jax.tree.map(np.asarray, w.trajectory)
+    info = jax.tree.map(np.asarray, w.info)
+    ts = np.asarray(w.t_section)
+    t0, t1 = info.t_touchdown[0], ts[2] + info.t_touchdown[2]
+    toe = ts[1] + info.t_takeoff[1]
+    sel = (tr.t >= t0) & (tr.t <= t1)
+    t = tr.t[sel]
+    bw = float(model.body.m * model.body.g)
+    return {
+        "pct": (t - t0) / (t1 - t0) * 100, "toe_off_pct": (toe - t0) / (t1 - t0) * 100,
+        "dy": tr.q[sel, 1] - tr.q[sel, 1][0], "tau_bw": tr.tau[sel, 1] / bw,
+        "grf_x_bw": tr.grf[sel, :, 0].sum(1) / bw, "grf_y_bw": tr.grf[sel, :, 1].sum(1) / bw,
+    }, (tr, t0, toe)
+
+
+def gait_summary(g):
+    return {"S": np.asarray(g.S), "multipliers": np.abs(g.multipliers),
+            "multipliers_re": g.multipliers.real, "multipliers_im": g.multipliers.imag,
+            "step_time": g.step_time, "step_length": g.step_length,
+            "duty_factor": g.duty_factor, "com_excursion": g.com_excursion, "speed": g.speed,
+            "hip_energy": g.hip_energy}
+
+
+def exp_gaits(ctx, cfg):
+    out = {}
+    for name in ("fmch", "nmf"):
+        model, g = ctx.model(name), ctx.gait(name)
+        prof, (tr, t0, toe) = stride_profile(model, g, cfg["samples"] * 3)
+        out[name] = {**gait_summary(g), **prof}
+        if name == "nmf":
+            out["torque"] = torque_comparison(ctx.fmch, model, tr, t0, toe)
+    return out
+
+
+def torque_comparison(fmch_model, model, tr, t0, toe):
+    """nmF torque over one stance of leg 1 against the FMCH law on the same motion."""
+    sel = (tr.t >= t0) & (tr.t <= toe)
+    body, c = model.body, fmch_model.controller
+    x_h = tr.q[sel, 0] - body.r_h * np.cos(tr.q[sel, 2])
+    y_h = tr.q[sel, 1] - body.r_h * np.sin(tr.q[sel, 2])
+    l = np.hypot(x_h - tr.foot[sel, 1], y_h)
+    F_s = float(body.k) * (float(body.L0) - l)
+    tau_f = float(c.G) * F_s * (float(c.phi_h0) - tr.phi_h[sel, 1])
+    tau_n = tr.tau[sel, 1]
+    return {"pct": (tr.t[sel] - t0) / (toe - t0) * 100, "tau_nmf": tau_n, "tau_fmch": tau_f,
+            "corr": float(np.corrcoef(tau_n, tau_f)[0, 1]),
+            "rms": float(np.sqrt(np.mean((tau_n - tau_f) ** 2)))}
+
+
+def push_dict(r, strides_before):
+    tr = r.trajectory
+    return {"t": tr.t, "phi": tr.q[:, 2] / DEG, "phid": tr.q[:, 5] / DEG,
+            "phi_range": r.phi_range, "peak_phid": r.peak_phid, "gains": r.gains,
+            "energy": r.energy, "peak_power": r.peak_power, "recovered": r.recovered,
+            "settle_time": r.settle_time, "fell": r.fell, "fall_time": r.fall_time,
+            "cause": r.cause, "t_push": r.t_push, "push_stride": strides_before}
+
+
+def exp_push(ctx, cfg):
+    from btslip_jax.push import push
+
+    out = {}
+    for name in ("fmch", "nmf", "adaptive", "preflex"):
+        log(f"push: {name}")
+        r = push(ctx.model(name), ctx.gait(name), strides=cfg["strides"], samples=cfg["samples"])
+        out[name] = push_dict(r, 4)
+    return out
+
+
+QR_CASES = {"Q100": (100.0, 1.0), "QR1": (1.0, 1.0), "R100": (1.0, 100.0)}
+
+
+def exp_qr(ctx, cfg):
+    from btslip_jax.push import push
+
+    out = {}
+    for name, (q, r) in QR_CASES.items():
+        log(f"Q/R study: {name}")
+        res = push(ctx.adaptive(q, r), ctx.nmf_gait, strides=cfg["strides"],
+                   samples=cfg["samples"])
+        out[name] = push_dict(res, 4)
+    return out
+
+
+def exp_basin(ctx, cfg):
+    from btslip_jax.basin import GRIDS, basin
+    from btslip_jax.model import replace
+
+    phi, phid = GRIDS[cfg["grid"]]()
+    out = {}
+    for name in ("fmch", "nmf", "adaptive"):
+        model = replace(ctx.model(name), rtol=cfg["basin_rtol"], atol=cfg["basin_atol"])
+        log(f"basin: {name} on the {cfg['grid']} grid ({phi.size} x {phid.size} cells)")
+        b = basin(model, phi, phid, cfg["basin_steps"], gait=ctx.gait(name))
+        out[name] = {"phi_deg": phi / DEG, "phid_deg_s": phid / DEG, "stable": b.stable,
+                     "steps": b.steps, "cause": b.cause, "final_speed": b.final_speed,
+                     "area": b.area, "fraction": b.fraction, "wall_s": b.meta["wall_s"]}
+    return out
+
+
+def exp_vpp(ctx, cfg):
+    from btslip_jax.vpp import vpp
+
+    out = {}
+    for name in ("fmch", "nmf", "adaptive"):
+        log(f"virtual pivot point: {name}")
+        out[name] = dict(vpp(ctx.model(name), ctx.gait(name))._asdict())
+    return out
+
+
+EXPERIMENTS = {"gaits": exp_gaits, "push": exp_push, "qr": exp_qr, "basin": exp_basin,
+               "vpp": exp_vpp}
+
+
+def cache_key(name, cfg):
+    payload = json.dumps({"experiment": name, "cfg": cfg, "version": VERSION}, sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def reproduce(out, preset="quick", only=None):
+    """Run (or reuse) every experiment of `preset` into out/raw and write out/report.md."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    out = Path(out)
+    raw = out / "raw"
+    cfg = PRESETS[preset]
+    ctx = Context()
+    timings = {}
+    for name, fn in EXPERIMENTS.items():
+        if only and name not in only:
+            continue
+        key = cache_key(name, cfg)
+        meta_path = raw / f"{name}.json"
+        if meta_path.exists() and json.loads(meta_path.read_text()).get("key") == key:
+            log(f"{name}: reusing cached results ({meta_path})")
+            timings[name] = json.loads(meta_path.read_text())["wall_s"]
+            continue
+        log(f"{name}: running")
+        t0 = time.perf_counter()
+        data = fn(ctx, cfg)
+        wall = time.perf_counter() - t0
+        timings[name] = wall
+        save_raw(raw, name, data, {"key": key, "preset": preset, "cfg": cfg, "wall_s": wall,
+                                   "version": VERSION})
+        log(f"{name}: done in {wall:.0f} s")
+    path = report(out)
+    return path, timings
