@@ -1,6 +1,13 @@
 """btslip-jax: differentiable, batched simulation of the neuromuscular BTSLIP walker."""
 
-import jax
+import os
+
+# Equinox's runtime error checks (inside optimistix/lineax) are host callbacks, which keep
+# compiled code out of JAX's persistent cache; with "nan" a failed inner solve returns NaN,
+# which the step map reports as a solver failure. Override by setting EQX_ON_ERROR yourself.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -21,6 +21,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
+from btslip_jax import commands
+
 MODELS = ("fmch", "nmf")
 RULES = ("settled", "final", "every", "survive")  # btslip_jax.walk.RULES (checked in tests)
 DEG = math.pi / 180.0
@@ -213,6 +215,14 @@ COMMANDS = [
             add_gait_args, cmd_gait, GAIT_UNITS),
     Command("walk", "walk from the gait with a rotated trunk; stable or the cause of the fall",
             add_walk_args, cmd_walk, WALK_UNITS),
+    Command("push", "push recovery from the steady gait (Fig. 5): per-stride figures",
+            commands.add_push_args, "btslip_jax.commands:cmd_push", commands.PUSH_UNITS),
+    Command("basin", "basin of attraction over (phi, phid) (Fig. 8), resumable with --out",
+            commands.add_basin_args, "btslip_jax.commands:cmd_basin", commands.BASIN_UNITS),
+    Command("reproduce", "run every experiment of the paper and write DIR/report.md",
+            commands.add_reproduce_args, "btslip_jax.commands:cmd_reproduce"),
+    Command("report", "rebuild DIR/report.md and its figures from DIR/raw, no simulation",
+            commands.add_report_args, "btslip_jax.commands:cmd_report"),
 ]
 
 

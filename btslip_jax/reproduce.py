@@ -83,8 +83,8 @@ class Context:
         return preflex(self.nmf, self.nmf_gait)
 
     def model(self, name):
-        return {"fmch": self.fmch, "nmf": self.nmf, "adaptive": self.adaptive(),
-                "preflex": self.preflex}[name]
+        """fmch, nmf, adaptive (LQR with Q = R = I) or preflex."""
+        return self.adaptive() if name == "adaptive" else getattr(self, name)
 
     def gait(self, name):
         return self.fmch_gait if name == "fmch" else self.nmf_gait

@@ -91,36 +91,28 @@ def _c_section(t, y, args, **kw):  # x_h - x_f of the new stance leg (index 1), 
     return (body.hip(y[0])[0] - ph.foot[1]) / body.L0
 
 
-def _c_low(t, y, args, **kw):
-    return y[0][1] / args[0].L0 - 0.5
+def margins(body, q, stance_leg):
+    """Failure margins, each crossing zero downward at a failure (MODEL.md), in order of
+    their cause codes 1, 2, 2, 3: CoM height over L0/2 (in L0), the trunk angle's distance to
+    its limits (rad), and, for a single-support phase, the stance leg's compression (in L0)."""
+    m = [q[1] / body.L0 - 0.5, q[2] - TRUNK_MARGIN, jnp.pi - TRUNK_MARGIN - q[2]]
+    if stance_leg is not None:
+        m.append((body.L0 - stance_leg.l) / body.L0)
+    return jnp.stack(m)
 
 
-def _c_trunk_low(t, y, args, **kw):
-    return y[0][2] - TRUNK_MARGIN
+_MARGIN_CAUSE = jnp.array([1, 2, 2, 3])
 
 
-def _c_trunk_high(t, y, args, **kw):
-    return jnp.pi - TRUNK_MARGIN - y[0][2]
+def _c_fail(stance):
+    """One condition for every failure: the smallest margin (so one event, not four)."""
 
-
-def _c_flight(i):
     def cond(t, y, args, **kw):
         body, ph = args
-        return (body.L0 - leg(body, y[0], ph.foot[i]).l) / body.L0
+        lg = None if stance is None else leg(body, y[0], ph.foot[stance])
+        return jnp.min(margins(body, y[0], lg))
 
     return cond
-
-
-# Cause code of each condition after the primary one.
-_FAILS = {"low": 1, "trunk_low": 2, "trunk_high": 2, "flight": 3}
-_COND = {"low": _c_low, "trunk_low": _c_trunk_low, "trunk_high": _c_trunk_high}
-
-
-def fallen(body, q):
-    """Cause code (0, 1 or 2) of a fall visible in the state q itself."""
-    low = q[1] < 0.5 * body.L0
-    trunk = (q[2] <= TRUNK_MARGIN) | (q[2] >= jnp.pi - TRUNK_MARGIN)
-    return jnp.where(low, 1, jnp.where(trunk, 2, 0))
 
 
 class PhaseResult(NamedTuple):
@@ -140,12 +132,10 @@ def solve_phase(model, y0, t0, ph: Phase, primary, primary_up, stance, skip, den
     Returns the end time and state, the cause code, and the diffrax solution.
     """
     body = model.body
-    names = ["low", "trunk_low", "trunk_high"] + ([] if stance is None else ["flight"])
-    conds = [primary] + [_COND.get(n) or _c_flight(stance) for n in names]
     event = dfx.Event(
-        tuple(conds),
+        (primary, _c_fail(stance)),
         root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
-        direction=(primary_up,) + (False,) * len(names),
+        direction=(primary_up, False),
     )
     t1 = jnp.where(skip, t0, t0 + model.max_phase_time)
     adjoint = dfx.ForwardMode() if model.adjoint == "forward" else dfx.RecursiveCheckpointAdjoint()
@@ -164,20 +154,22 @@ def solve_phase(model, y0, t0, ph: Phase, primary, primary_up, stance, skip, den
         throw=False,
         adjoint=adjoint,
     )
-    mask = jnp.stack(sol.event_mask)
-    codes = jnp.array([0] + [_FAILS[n] for n in names])
-    fired = jnp.any(mask)
-    by_event = codes[jnp.argmax(mask)]
+    y_end = jax.tree.map(lambda a: a[-1], sol.ys)
+    lg = None if stance is None else leg(body, y_end[0], ph.foot[stance])
+    marg = margins(body, y_end[0], lg)
+    worst = _MARGIN_CAUSE[jnp.argmin(marg)]
+    by_event = jnp.where(sol.event_mask[0], 0, worst)
+    fired = sol.event_mask[0] | sol.event_mask[1]
     ok = sol.result == dfx.RESULTS.successful
     ev = sol.result == dfx.RESULTS.event_occurred
     t_end = sol.ts[-1]
-    y_end = jax.tree.map(lambda a: a[-1], sol.ys)
     cause = jnp.where(
         skip,
         0,
         jnp.where(ev & fired, by_event, jnp.where(ok, 4, 5)),
     )
-    cause = jnp.where(cause == 0, fallen(body, y_end[0]), cause)
+    # Earliest wins: a failure already visible at the primary event's state counts.
+    cause = jnp.where((cause == 0) & ~skip & (jnp.min(marg) < 0), worst, cause)
     bad = cause != 0
     y_end = jax.tree.map(lambda a, b: jnp.where(bad, a, b), y0, y_end)
     return PhaseResult(jnp.where(bad, t0, t_end), y_end, cause, sol, ph)

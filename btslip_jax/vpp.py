@@ -38,6 +38,11 @@ class VPP(NamedTuple):
     (positive: the point lies to the left of the force direction), m. weights: Float[n] the
     least-squares weights (sum to 1). t: Float[n] sample times from the stride's start, s.
     double: Bool[n] true in double support. weighted: whether weights include |GRF|.
+    Per stance leg (a diagnostic, and what Fig. 9 draws): leg_point Float[2] and leg_spread (m),
+    the same fit to each leg's own force line through its own foot (in single support these
+    are the total's lines; in double support each leg's line replaces the CoP line);
+    leg_origins Float[m 2] feet, m; leg_grf Float[m 2] N, trunk frame; leg_t Float[m] s;
+    leg Int[m] physical leg; leg_double Bool[m] true in double support.
     """
 
     point: np.ndarray
@@ -53,6 +58,13 @@ class VPP(NamedTuple):
     t: np.ndarray
     double: np.ndarray
     weighted: bool
+    leg_point: np.ndarray
+    leg_spread: float
+    leg_origins: np.ndarray
+    leg_grf: np.ndarray
+    leg_t: np.ndarray
+    leg: np.ndarray
+    leg_double: np.ndarray
 
 
 def intersect(origins, directions, weights=None):
@@ -108,7 +120,9 @@ def force_lines(model, trajectory, min_force=0.05):
 
     Samples whose total |GRF| is below min_force m g are dropped (their direction is ill
     defined). Returns a dict of numpy arrays (n kept samples): origins, directions, grf (trunk
-    frame), grf_world, t, dt (quadrature weights, s), double (Bool[n]).
+    frame), grf_world, t, dt (quadrature weights, s), double (Bool[n]); and per stance leg
+    (m leg-samples with |GRF_leg| >= min_force m g): leg_origins (its foot), leg_grf (trunk
+    frame), leg_t, leg_dt, leg (Int[m] physical leg), leg_double.
     """
     tr = trajectory
     q = np.asarray(tr.q)
@@ -128,6 +142,10 @@ def force_lines(model, trajectory, min_force=0.05):
     ground = np.stack([x_cop - q[:, 0], -q[:, 1]], 1)[keep]  # application point - CoM
     phi = q[keep, 2]
     F = to_trunk_frame(total[keep], phi)
+    # each stance leg's own force from its own foot (both legs of a double-support sample)
+    leg_keep = contact & (np.linalg.norm(grf, axis=2) >= min_force * body.m * body.g)
+    i, j = np.nonzero(leg_keep)
+    leg_ground = np.stack([foot[i, j] - q[i, 0], -q[i, 1]], 1)
     return dict(
         origins=to_trunk_frame(ground, phi),
         directions=F / np.linalg.norm(F, axis=1, keepdims=True),
@@ -136,6 +154,12 @@ def force_lines(model, trajectory, min_force=0.05):
         t=(t - t[0])[keep],
         dt=_time_weights(t)[keep],
         double=(contact.sum(1) == 2)[keep],
+        leg_origins=to_trunk_frame(leg_ground, q[i, 2]),
+        leg_grf=to_trunk_frame(grf[i, j], q[i, 2]),
+        leg_t=(t - t[0])[i],
+        leg_dt=_time_weights(t)[i],
+        leg=j,
+        leg_double=contact.sum(1)[i] == 2,
     )
 
 
@@ -157,6 +181,8 @@ def vpp(model, gait, samples=60, *, weighted=True, min_force=0.05):
     wts = lines["dt"] * (np.linalg.norm(lines["grf"], axis=1) if weighted else 1.0)
     wts = wts / wts.sum()
     point, spread, max_dist, d = intersect(lines["origins"], lines["directions"], wts)
+    lw = lines["leg_dt"] * (np.linalg.norm(lines["leg_grf"], axis=1) if weighted else 1.0)
+    leg_point, leg_spread, _, _ = intersect(lines["leg_origins"], lines["leg_grf"], lw / lw.sum())
     return VPP(
         point=point,
         height=float(point[1]),
@@ -171,18 +197,39 @@ def vpp(model, gait, samples=60, *, weighted=True, min_force=0.05):
         t=lines["t"],
         double=lines["double"],
         weighted=bool(weighted),
+        leg_point=leg_point,
+        leg_spread=leg_spread,
+        leg_origins=lines["leg_origins"],
+        leg_grf=lines["leg_grf"],
+        leg_t=lines["leg_t"],
+        leg=lines["leg"],
+        leg_double=lines["leg_double"],
     )
 
 
-def plot_vpp(results, path=FIG9_PATH, *, r_h=0.1, mg=80 * 9.81, arrows=48, titles=None):
+def _evenly(t, n):
+    """Indices (unique, ascending) of the samples of sorted times t nearest to n even times."""
+    t = np.asarray(t)
+    if len(t) == 0:
+        return np.zeros(0, int)
+    grid = np.linspace(t[0], t[-1], n)
+    i = np.searchsorted(t, grid).clip(1, len(t) - 1)
+    i -= (grid - t[i - 1]) < (t[i] - grid)
+    return np.unique(i)
+
+
+def plot_vpp(results, path=FIG9_PATH, *, forces="legs", r_h=0.1, mg=80 * 9.81, arrows=24,
+             titles=None):
     """Fig. 9: GRF vectors in the trunk frame, one panel per model; saves a PNG at `path`.
 
-    results: dict name -> VPP. Each panel draws ~`arrows` total-GRF vectors, evenly spaced in
-    time over the stride, from their points of application (foot / CoP) at a scale of 1 m per
-    body weight `mg` (N) (single support blue, double support orange), the VPP (red circle),
-    the CoM (green circle, the origin), the hip (at (0, -r_h), m) and a schematic trunk outline
-    (not to the model's mass distribution). titles: optional dict name -> panel title.
-    Returns the path.
+    results: dict name -> VPP. forces: "legs" draws each stance leg's GRF from its own foot
+    (as in the paper's figure), "total" the total GRF from its point of application (foot or
+    CoP; the lines the VPP is fitted to); single support blue, double support orange. About
+    `arrows` vectors per leg (or in all), evenly spaced in time over the stride, at 1 m per
+    body weight `mg` (N);
+    faint grey lines extend the fitted total-force lines. Marks: VPP (red circle), CoM (green
+    circle, the origin), hip (black square at (0, -r_h), m) and a schematic trunk outline (not
+    to the model's mass distribution). titles: optional dict name -> panel title. Returns path.
     """
     import matplotlib
 
@@ -190,51 +237,62 @@ def plot_vpp(results, path=FIG9_PATH, *, r_h=0.1, mg=80 * 9.81, arrows=48, title
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, FancyBboxPatch
 
+    if forces not in ("legs", "total"):
+        raise ValueError(f"forces must be 'legs' or 'total', got {forces!r}")
     names = list(results)
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 6.2), squeeze=False,
+    fig, axes = plt.subplots(1, len(names), figsize=(2.8 * len(names) + 0.5, 6.6), squeeze=False,
                              sharey=True)
+    colors = ("tab:blue", "tab:orange")
     for k, (ax, name) in enumerate(zip(axes[0], names, strict=True)):
         v = results[name]
-        grid = np.linspace(v.t[0], v.t[-1], arrows)
-        idx = np.unique(np.searchsorted(v.t, grid).clip(0, len(v.t) - 1))
-        scale = 1.0 / mg
-        for i in idx:
-            o, f = v.origins[i], v.grf[i] * scale
-            ax.annotate("", xy=o + f, xytext=o,
-                        arrowprops=dict(arrowstyle="-|>", lw=0.9, mutation_scale=7,
-                                        color="tab:orange" if v.double[i] else "tab:blue",
-                                        alpha=0.85, shrinkA=0, shrinkB=0))
-        # extended lines of action (faint), to show the convergence at the VPP
-        for i in idx:
+        for i in _evenly(v.t, 60):  # the fitted lines of action, extended past the VPP
             o, u = v.origins[i], v.directions[i]
-            ax.plot(*np.stack([o, o + 1.8 * u]).T, color="0.6", lw=0.4, alpha=0.5, zorder=0)
-        ax.add_patch(FancyBboxPatch((-0.12, -r_h), 0.24, 0.7, boxstyle="round,pad=0,"
-                                    "rounding_size=0.05", fill=False, ec="0.25", lw=1.5))
-        ax.plot([0, 0], [-r_h, 0.6 - r_h], color="0.4", lw=0.8, ls="--")
-        ax.plot(0, -r_h, "ks", ms=5, label="hip")
-        ax.add_patch(Circle((0, 0), 0.035, fc="tab:green", ec="k", zorder=5, label="CoM"))
-        ax.add_patch(Circle(tuple(v.point), 0.035, fc="tab:red", ec="k", zorder=6, label="VPP"))
+            ax.plot(*np.stack([o, o + 1.55 * u]).T, color="0.55", lw=0.5, alpha=0.45, zorder=1)
+        if forces == "legs":
+            idx = np.concatenate([j[_evenly(v.leg_t[j], arrows)]
+                                  for j in (np.flatnonzero(v.leg == leg) for leg in (0, 1))])
+            origins, grf, double = v.leg_origins[idx], v.leg_grf[idx], v.leg_double[idx]
+        else:
+            idx = _evenly(v.t, arrows)
+            origins, grf, double = v.origins[idx], v.grf[idx], v.double[idx]
+        for o, f, dbl in zip(origins, grf / mg, double, strict=True):
+            ax.annotate("", xy=o + f, xytext=o, zorder=3,
+                        arrowprops=dict(arrowstyle="-|>", lw=1.0, mutation_scale=8,
+                                        color=colors[int(dbl)], alpha=0.9, shrinkA=0,
+                                        shrinkB=0))
+        ax.add_patch(FancyBboxPatch((-0.11, -r_h), 0.22, 0.72, zorder=2,
+                                    boxstyle="round,pad=0,rounding_size=0.05", fill=False,
+                                    ec="0.2", lw=1.6))
+        ax.plot(0, -r_h, "ks", ms=6, zorder=6)
+        ax.add_patch(Circle((0, 0), 0.03, fc="tab:green", ec="k", zorder=7))
+        ax.add_patch(Circle(tuple(v.point), 0.03, fc="tab:red", ec="k", zorder=8))
         ax.set_aspect("equal")
-        ax.set_xlim(-0.75, 0.75)
-        ax.set_ylim(-1.2, 0.75)
+        ax.set_xlim(-0.4, 0.4)
+        ax.set_ylim(-1.15, 0.75)
         ax.grid(alpha=0.3)
         ax.set_xlabel("x' (forward), m")
         if k == 0:
-            ax.set_ylabel("y' (trunk axis), m")
+            ax.set_ylabel("y' (along the trunk), m")
         title = (titles or {}).get(name, name)
-        ax.set_title(f"({chr(97 + k)}) {title}\nVPP {v.height * 100:.1f} cm above CoM, "
-                     f"spread {v.spread * 100:.2f} cm", fontsize=10)
-    handles = [
-        plt.Line2D([], [], color="tab:blue", lw=1.5, label="GRF, single support"),
-        plt.Line2D([], [], color="tab:orange", lw=1.5, label="GRF, double support"),
+        ax.set_title(f"({chr(97 + k)}) {title}\nVPP {v.height * 100:.1f} cm above CoM\n"
+                     f"spread {v.spread * 1000:.2g} mm (RMS)", fontsize=10)
+    if forces == "legs":
+        labels = ("leg GRF, single support", "leg GRFs, double support")
+    else:
+        labels = ("total GRF, single support", "total GRF, double support (from CoP)")
+    handles = [plt.Line2D([], [], color=c, lw=2, label=lab)
+               for c, lab in zip(colors, labels, strict=True)]
+    handles += [
+        plt.Line2D([], [], color="0.55", lw=1, label="fitted line of action"),
         plt.Line2D([], [], marker="o", ls="", mfc="tab:red", mec="k", ms=9, label="VPP"),
         plt.Line2D([], [], marker="o", ls="", mfc="tab:green", mec="k", ms=9, label="CoM"),
-        plt.Line2D([], [], marker="s", ls="", color="k", ms=5, label="hip"),
+        plt.Line2D([], [], marker="s", ls="", color="k", ms=6, label="hip"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=5, frameon=False, fontsize=9)
-    fig.suptitle("Ground reaction forces in the trunk frame (origin CoM, y' along the trunk; "
-                 "1 m = body weight)", fontsize=11)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    fig.legend(handles=handles, loc="lower center", ncol=2, frameon=False, fontsize=9,
+               columnspacing=1.2, handlelength=1.6)
+    fig.suptitle("GRFs in the trunk frame over one stride\n(origin CoM, y' along the trunk;"
+                 " arrow length 1 m = body weight)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.11, 1, 1))
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return path

@@ -1,0 +1,193 @@
+"""Tests of the `btslip` command line (gait, walk, input validation)."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from btslip_jax import cli, fmch
+from btslip_jax.body import Body
+from btslip_jax.perturb import rotate_trunk
+from btslip_jax.step import CAUSES, section_to_state
+from btslip_jax.walk import RULES
+
+GAIT_KEYS = {"xd", "y", "yd", "phi", "phid", "multipliers", "multiplier_moduli", "step_time",
+             "step_length", "duty_factor", "com_excursion", "speed", "residual"}
+WALK_KEYS = {"stable", "steps", "cause", "final_speed"}
+WALK_ARGS = ["--phi", "85", "--phid", "-20", "--steps", "10"]
+
+
+# The library's own numbers, computed in a subprocess that shares the compilation cache with
+# the CLI runs (radians; multipliers as [re, im] pairs).
+REFERENCE = """
+import json, math, sys
+import numpy as np
+from btslip_jax import cli, fmch
+from btslip_jax.gait import find_gait
+from btslip_jax.perturb import rotate_trunk
+from btslip_jax.walk import walk_jit
+cli.enable_compilation_cache()
+model = fmch()
+g = find_gait(model, 1.0)
+w = walk_jit(model, rotate_trunk(model, g.S, 85 * math.pi / 180, -20 * math.pi / 180), 10)
+gait = {k: getattr(g, k) for k in ("step_time", "step_length", "duty_factor", "com_excursion",
+                                    "speed", "residual")}
+gait["S"] = g.S.tolist()
+gait["multipliers"] = [[m.real, m.imag] for m in np.asarray(g.multipliers).tolist()]
+walk = {"stable": bool(w.stable), "n_steps": int(w.n_steps), "cause": int(w.cause),
+        "final_speed": float(w.final_speed)}
+json.dump({"gait": gait, "walk": walk}, sys.stdout)
+"""
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    """Subprocess environment with a persistent compilation cache shared across the module.
+
+    EQX_ON_ERROR=nan: with equinox's default (raise), the implicit-function JVP of the event
+    root finds carries a host callback (an error check), and JAX does not cache executables
+    with host callbacks, so find_gait's Jacobian would be recompiled by every process. It
+    changes nothing for runs without solver errors (none here), and makes the test ~2x cheaper.
+    """
+    return {**os.environ, "BTSLIP_CACHE": str(tmp_path_factory.mktemp("jax_cache")),
+            "EQX_ON_ERROR": "nan"}
+
+
+def start(env, *argv):
+    return subprocess.Popen([sys.executable, "-m", "btslip_jax.cli", *argv], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finish(proc, timeout=600):
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out, err
+
+
+@pytest.fixture(scope="module")
+def runs(env):
+    """The library reference first (it fills the cache), then the two CLI runs concurrently."""
+    ref = subprocess.run([sys.executable, "-c", REFERENCE], env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert ref.returncode == 0, ref.stderr
+    gait_p = start(env, "gait", "--model", "fmch", "--json")
+    walk_p = start(env, "walk", "--model", "fmch", *WALK_ARGS, "--json")
+    return {"gait": finish(gait_p), "walk": finish(walk_p), "ref": json.loads(ref.stdout)}
+
+
+def parse(run):
+    code, out, err = run
+    assert code == 0, err
+    assert "Traceback" not in err
+    return json.loads(out)  # exactly one JSON object: json.loads rejects trailing text
+
+
+def test_gait_json_matches_library(runs):
+    g, ref = parse(runs["gait"]), runs["ref"]["gait"]
+    assert GAIT_KEYS <= set(g)
+    deg = np.array([1, 1, 1, 1 / cli.DEG, 1 / cli.DEG])
+    want = np.asarray(ref["S"]) * deg  # phi, phid in deg and deg/s
+    got = np.array([g[k] for k in ("xd", "y", "yd", "phi", "phid")])
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+    assert abs(g["phi"] - 90) < 1  # upright trunk, in degrees
+    np.testing.assert_allclose(g["multipliers"], ref["multipliers"], atol=1e-9)
+    moduli = np.hypot(*np.asarray(ref["multipliers"]).T)
+    np.testing.assert_allclose(g["multiplier_moduli"], moduli, atol=1e-9)
+    assert g["multiplier_moduli"] == sorted(g["multiplier_moduli"], reverse=True)
+    for k in ("step_time", "step_length", "duty_factor", "com_excursion", "speed", "residual"):
+        assert g[k] == pytest.approx(ref[k], rel=1e-9, abs=1e-12), k
+
+
+def test_walk_json_matches_library(runs):
+    w, ref = parse(runs["walk"]), runs["ref"]["walk"]
+    assert WALK_KEYS <= set(w)
+    assert w["stable"] is ref["stable"]
+    assert w["steps"] == ref["n_steps"]
+    assert w["cause"] == CAUSES[ref["cause"]]
+    assert w["final_speed"] == pytest.approx(ref["final_speed"], rel=1e-9)
+    assert (w["phi"], w["phid"]) == (85.0, -20.0)
+
+
+def test_progress_on_stderr(runs):
+    assert "finding gait" in runs["walk"][2]
+
+
+@pytest.mark.parametrize("argv, arg", [
+    (["walk", "--phi", "190"], "--phi"),
+    (["gait", "--speed", "0"], "--speed"),
+    (["gait", "--speed", "nan"], "--speed"),
+])
+def test_bad_input_subprocess(env, argv, arg):
+    code, out, err = finish(start(env, *argv), timeout=120)
+    assert code == 2
+    assert out == ""
+    assert "Traceback" not in err
+    assert err.startswith("btslip: error:") and arg in err
+    assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("argv, arg, allowed", [
+    (["walk", "--phi", "190"], "--phi", "(0, 180)"),
+    (["walk", "--phi", "0"], "--phi", "(0, 180)"),
+    (["walk", "--phi", "abc"], "--phi", "number"),
+    (["walk", "--phid", "inf"], "--phid", "finite"),
+    (["walk", "--steps", "0"], "--steps", ">= 1"),
+    (["walk", "--steps", "2.5"], "--steps", ">= 1"),
+    (["walk", "--rule", "often"], "--rule", "settled"),
+    (["gait", "--speed", "-1"], "--speed", "> 0"),
+    (["gait", "--speed", "inf"], "--speed", "> 0"),
+    (["gait", "--model", "slip"], "--model", "fmch"),
+    (["dance"], "COMMAND", "gait"),
+])
+def test_bad_input_messages(capsys, argv, arg, allowed):
+    with pytest.raises(SystemExit) as e:
+        cli.build_parser().parse_args(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("btslip: error:") and arg in err and allowed in err, err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_library_value_error_is_one_line(capsys, monkeypatch):
+    def boom(args):
+        raise ValueError("speed must be\na positive number")
+
+    cmd = cli.Command("boom", "raises", lambda p: None, boom)
+    monkeypatch.setattr(cli, "COMMANDS", [*cli.COMMANDS, cmd])
+    monkeypatch.setattr(cli, "enable_compilation_cache", lambda: None)  # keep jax config here
+    with pytest.raises(SystemExit) as e:
+        cli.main(["boom"])
+    assert e.value.code == 2
+    assert capsys.readouterr().err == "btslip: error: speed must be a positive number\n"
+
+
+def test_registry_lazy_command_and_printer(capsys, monkeypatch):
+    cmd = cli.Command("echo", "echo", lambda p: p.add_argument("--x", type=float),
+                      "json:loads")  # "module:function", resolved when run
+    assert cli.resolve(cmd.run) is json.loads
+    assert cli.RULES == RULES
+    cli.emit({"a": np.float64(1.5), "b": [np.nan, 2], "ok": np.bool_(True)}, as_json=True)
+    assert json.loads(capsys.readouterr().out) == {"a": 1.5, "b": [None, 2], "ok": True}
+    cli.emit({"phi": 90.0, "stable": False}, units={"phi": "deg"})
+    assert capsys.readouterr().out.splitlines() == ["phi     90 deg", "stable  false"]
+
+
+def test_rotate_trunk_keeps_hip_and_velocity():
+    model = fmch()
+    S_star = np.array([1.0, 1.09, 0.01, math.pi / 2 + 0.02, 0.3])
+    phis = np.linspace(1.0, 2.1, 7)
+    S = jax.vmap(lambda p, w: rotate_trunk(model, S_star, p, w))(phis, -phis)
+    assert S.shape == (7, 5)
+    np.testing.assert_allclose(S[:, 3], phis)
+    np.testing.assert_allclose(S[:, 4], -phis)
+    np.testing.assert_allclose(S[:, [0, 2]], np.tile(S_star[[0, 2]], (7, 1)))
+    body: Body = model.body
+    hip = np.array([body.hip(section_to_state(model, s)) for s in S])
+    hip0 = body.hip(section_to_state(model, S_star))
+    np.testing.assert_allclose(hip, np.tile(np.array(hip0), (7, 1)), atol=1e-12)
+    np.testing.assert_allclose(rotate_trunk(model, S_star, S_star[3], S_star[4]), S_star,
+                               atol=1e-15)
