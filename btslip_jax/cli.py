@@ -210,6 +210,21 @@ def cmd_walk(args):
 WALK_UNITS = {"phi": "deg", "phid": "deg/s", "final_speed": "m/s"}
 
 
+def add_tune_args(p):
+    """`btslip tune` (run: btslip_jax.tune:cmd_tune)."""
+    p.add_argument("--model", choices=("nmf",), default="nmf", help="hip controller (nmf)")
+    p.add_argument("--objective", choices=("stability", "robustness", "energy"),
+                   default="stability", help="objective to tune for (default stability)")
+    p.add_argument("--params", nargs="+", default=["G_HAM", "G_RF"], metavar="NAME",
+                   help="parameters: G_HAM G_RF (gains, F_max units) STIM0 phi_ref_HAM ...")
+    p.add_argument("--steps", type=positive_int, default=20, help="optimizer steps (default 20)")
+    p.add_argument("--lr", type=positive_float, default=1e-2, help="adam step size (1e-2)")
+    p.add_argument("--pushes", type=positive_int, default=32,
+                   help="pushes of the robustness surrogate (default 32)")
+    p.add_argument("--quasi-static", action="store_true",
+                   help="quasi-static activation (nmf(dynamics=False), ~10x cheaper)")
+
+
 COMMANDS = [
     Command("gait", "periodic gait of a model: section state, multipliers, step figures",
             add_gait_args, cmd_gait, GAIT_UNITS),
@@ -223,6 +238,8 @@ COMMANDS = [
             commands.add_reproduce_args, "btslip_jax.commands:cmd_reproduce"),
     Command("report", "rebuild DIR/report.md and its figures from DIR/raw, no simulation",
             commands.add_report_args, "btslip_jax.commands:cmd_report"),
+    Command("tune", "tune the nmF reflex gains by gradient (optax) for an objective",
+            add_tune_args, "btslip_jax.tune:cmd_tune"),
 ]
 
 

@@ -170,7 +170,7 @@ def _newton(model, S0, tol, max_iter):
         S, _, _, k = c
         J, (r, cause) = jax.jacfwd(f, has_aux=True)(S)
         res = jnp.max(jnp.abs(r))
-        dS = jnp.linalg.solve(J - jnp.eye(S.shape[0]), r)
+        dS = jnp.linalg.solve(J, r)  # J = dP/dS - I
         S = jnp.where((res < tol) | (cause != 0), S, S - dS)
         return S, res, cause, k + 1
 

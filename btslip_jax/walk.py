@@ -19,7 +19,8 @@ class Walk(NamedTuple):
     repeated). info: StepInfo with Float[steps] fields. U: Float[steps m] gains used per step.
     n_steps: steps completed. cause: code of the failure (0 none, see CAUSES). stable: the
     stability rule's verdict. final_speed: mid-stance speed after the last completed step, m/s.
-    t_section: Float[steps+1] time of each section, s. trajectory: dense samples or None.
+    t_section: Float[steps+1] time of each section, s. clock: the preflex clock after the
+    last completed step, s (to continue the walk). trajectory: dense samples or None.
     """
 
     S: jnp.ndarray
@@ -30,6 +31,7 @@ class Walk(NamedTuple):
     stable: jnp.ndarray
     final_speed: jnp.ndarray
     t_section: jnp.ndarray
+    clock: jnp.ndarray
     trajectory: Trajectory | None
 
 
@@ -85,7 +87,7 @@ def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None,
         return new, out
 
     init = (S0, clock0, jnp.asarray(True), jnp.zeros(()), jnp.zeros(()), jnp.asarray(0))
-    (S_end, _, alive, _, _, cause), outs = jax.lax.scan(
+    (S_end, clock_end, alive, _, _, cause), outs = jax.lax.scan(
         body, init, (jnp.arange(steps), pushes))
     S_hist = jnp.concatenate([S0[None], outs[0]])
     n_steps = jnp.sum(outs[4])
@@ -101,6 +103,7 @@ def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None,
         stable=is_stable(S_hist[:, 0], n_steps, steps, rule, target, band, window),
         final_speed=S_end[0],
         t_section=jnp.concatenate([jnp.zeros(1), outs[3]]),
+        clock=clock_end,
         trajectory=traj,
     )
 
