@@ -14,6 +14,7 @@ from typing import NamedTuple
 import diffrax as dfx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 
 from btslip_jax.controllers import Preflex
@@ -257,12 +258,34 @@ def step(model, S, U=None, clock=None, push=None, alive=True, dense=False):
     return S_next, info, (r1, r2, r3)
 
 
+SECTION_FIELDS = ("xd", "y", "yd", "phi", "phid")
+
+
+def check_section_state(S, name="S"):
+    """Raise ValueError naming the component if a concrete S (Float[... 5]) is not finite or
+    its trunk angle phi is outside (0, pi) rad. Traced values (inside jit/vmap) pass."""
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(S)):
+        return
+    a = np.asarray(S, dtype=float)
+    if a.shape[-1:] != (5,):
+        raise ValueError(f"{name} must have 5 components {SECTION_FIELDS}, got shape {a.shape}")
+    for i, field in enumerate(SECTION_FIELDS):
+        if not np.all(np.isfinite(a[..., i])):
+            raise ValueError(f"{name}: {field} must be finite, got {a[..., i]}")
+    phi = a[..., 3]
+    if np.any((phi <= 0) | (phi >= np.pi)):
+        raise ValueError(f"{name}: phi (trunk angle) must be in (0, pi) rad, i.e. (0, 180) "
+                         f"deg, got {phi}")
+
+
 def step_map(model, S, U=None):
     """The step-to-step map P(S, U): next mid-stance section state and a StepInfo.
 
     S: Float[5] = (xd m/s, y m, yd m/s, phi rad, phid rad/s). U: Float[m] controller gains
     ((G_HAM, G_RF) for nmF, (G,) for FMCH), None for the model's own. Jit-, vmap- and
-    jacfwd-compatible. A failed step returns S unchanged with info.cause != 0.
+    jacfwd-compatible. A failed step returns S unchanged with info.cause != 0. A concrete S
+    that is not finite or has phi outside (0, pi) raises ValueError.
     """
+    check_section_state(S)
     S_next, info, _ = step(model, S, U)
     return S_next, info

@@ -6,7 +6,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from btslip_jax.step import StepInfo, default_clock, step
+from btslip_jax.step import StepInfo, check_section_state, default_clock, step
 from btslip_jax.trajectory import Trajectory, sample_step
 
 RULES = ("settled", "final", "every", "survive")
@@ -68,6 +68,7 @@ def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None,
     """
     if rule not in RULES:
         raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    check_section_state(S0, "S0")
     target = model.speed if target_speed is None else target_speed
     S0 = jnp.asarray(S0, float)
     pushes = jnp.full((steps,), jnp.nan) if pushes is None else jnp.asarray(pushes, float)
