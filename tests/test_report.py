@@ -1,0 +1,104 @@
+"""The report is rebuilt from raw result files alone: fake results, every figure and claim row."""
+
+import numpy as np
+import pytest
+
+from btslip_jax.report import FIGURES, claims, report
+from btslip_jax.results import load_raw, save_raw
+
+pytest.importorskip("matplotlib")
+
+
+def _stride(n=50, humps=2):
+    pct = np.linspace(0, 100, n)
+    return {"pct": pct, "toe_off_pct": 60.0, "dy": -0.02 * np.sin(np.pi * humps * pct / 100) ** 2,
+            "tau_bw": 0.01 * np.sin(2 * np.pi * pct / 100), "grf_x_bw": 0.1 * np.cos(pct / 20),
+            "grf_y_bw": 1 + 0.2 * np.sin(4 * np.pi * pct / 100) ** 2,
+            "S": np.array([1.0, 1.09, 0.0, np.pi / 2, 0.01]), "multipliers": np.array([1, .9, .5]),
+            "multipliers_re": np.array([1, .9, .5]), "multipliers_im": np.zeros(3),
+            "step_time": 0.24, "step_length": 0.24, "duty_factor": 0.78,
+            "com_excursion": 0.05, "speed": 1.0, "hip_energy": 10.0}
+
+
+def _push(fell=False, n=8, scale=1.0):
+    t = np.linspace(0, 4, 200)
+    return {"t": t, "phi": 90 + scale * np.exp(-t) * np.sin(5 * t), "phid": np.cos(5 * t),
+            "phi_range": scale * np.linspace(1, 0.1, n), "peak_phid": np.ones(n),
+            "gains": np.tile([0.936, 0.624], (n, 1)), "energy": scale * np.linspace(9, 5, n),
+            "peak_power": scale * np.linspace(90, 50, n), "recovered": not fell,
+            "settle_time": np.nan if fell else 1.5 * scale, "fell": fell,
+            "fall_time": 3.0 if fell else np.nan, "cause": "trunk" if fell else "none",
+            "t_push": 1.0, "push_stride": 4}
+
+
+def _basin(k):
+    phi, phid = np.arange(60, 121, 4.0), np.linspace(-200, 150, 21)
+    stable = np.zeros((16, 21), bool)
+    stable[5: 5 + k, 8:14] = True
+    return {"phi_deg": phi, "phid_deg_s": phid, "stable": stable, "steps": 50 * stable,
+            "cause": np.where(stable, 0, 2), "final_speed": np.ones((16, 21)),
+            "area": float(stable.sum()) * 4 * 17.2, "fraction": float(stable.mean()),
+            "wall_s": 1.0}
+
+
+def _vpp(height):
+    n = 12
+    ang = np.linspace(-0.3, 0.3, n)
+    origins = np.stack([height * np.tan(ang) * -1, np.full(n, -1.0)], 1)
+    d = np.array([0.0, height]) - origins
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return {"point": np.array([0.0, height]), "height": height, "spread": 0.001,
+            "max_dist": 0.002, "origins": origins, "directions": d, "grf": 800 * d,
+            "grf_world": 800 * d, "distances": np.zeros(n), "weights": np.full(n, 1 / n),
+            "t": np.linspace(0, 1, n), "double": ang > 0.2, "weighted": True,
+            "leg_point": np.array([0.0, height]), "leg_spread": 0.001, "leg_origins": origins,
+            "leg_grf": 800 * d, "leg_t": np.linspace(0, 1, n), "leg": np.zeros(n, int),
+            "leg_double": ang > 0.2}
+
+
+def fake_raw(raw):
+    meta = {"key": "fake", "preset": "quick", "cfg": {}, "wall_s": 1.0}
+    torque = {"pct": np.linspace(0, 100, 30), "tau_nmf": np.sin(np.linspace(0, 6, 30)),
+              "tau_fmch": np.sin(np.linspace(0, 6, 30) + 0.1), "corr": 0.99, "rms": 1.0}
+    save_raw(raw, "gaits", {"fmch": _stride(), "nmf": _stride(), "torque": torque}, meta)
+    save_raw(raw, "push", {"fmch": _push(scale=5), "nmf": _push(), "adaptive": _push(scale=0.5),
+                           "preflex": _push(fell=True)}, meta)
+    save_raw(raw, "qr", {"Q100": _push(scale=1.2), "QR1": _push(), "R100": _push(scale=0.8)},
+             meta)
+    save_raw(raw, "basin", {"fmch": _basin(2), "nmf": _basin(4), "adaptive": _basin(5)}, meta)
+    save_raw(raw, "vpp", {"fmch": _vpp(0.25), "nmf": _vpp(0.3), "adaptive": _vpp(0.3)}, meta)
+
+
+def test_raw_round_trip(tmp_path):
+    data = {"a": {"b": np.arange(3.0), "c": 2.5, "s": "none"}, "d": True}
+    save_raw(tmp_path, "x", data, {"key": "k"})
+    back = load_raw(tmp_path, "x")
+    np.testing.assert_array_equal(back["a"]["b"], data["a"]["b"])
+    assert back["a"]["c"] == 2.5 and back["a"]["s"] == "none" and bool(back["d"])
+
+
+def test_report_from_fake_results(tmp_path):
+    fake_raw(tmp_path / "raw")
+    path = report(tmp_path)
+    text = path.read_text()
+    for name in FIGURES:
+        assert (tmp_path / name).stat().st_size > 10_000, name
+        assert f"]({name})" in text
+    rows = claims(tmp_path / "raw")
+    sections = [r[0] for r in rows]
+    # every results section of the paper has its rows: 3.1 (4), 3.2 (6), 3.3 (3), 3.4 (3), 4
+    for sec, n in {"3.1": 3, "3.2": 6, "3.3": 3, "3.4": 3}.items():
+        assert sum(s.startswith(sec) for s in sections) >= n, sec
+    assert any(s.startswith("4") for s in sections)
+    assert all(r[4] in ("agree", "differ") for r in rows)
+    assert text.count("\n| 3.") + text.count("\n| 4 ") + text.count("\n| 2.") == len(rows)
+    # verdicts follow the fake numbers: preflex falls, the basins grow, the VPP is above
+    verdict = {r[1]: r[4] for r in rows}
+    assert verdict["preflex falls after the push"] == "agree"
+    assert verdict["adaptive nmF has the largest basin"] == "agree"
+    assert verdict["nmF basin about twice the FMCH basin"] == "agree"
+
+
+def test_report_needs_raw(tmp_path):
+    with pytest.raises(FileNotFoundError, match="raw"):
+        report(tmp_path)
