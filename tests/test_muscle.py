@@ -1,0 +1,81 @@
+"""Hill-type muscle curves against their closed forms and limits (eqs. 2.8-2.10, 2.16)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from btslip_jax.controllers import HAM_PHI_REF, NMF
+from btslip_jax.muscle import Muscle
+
+M = Muscle(phi_ref=3.291, G=0.624 / 2000.0)
+
+
+def test_force_length_optimum_and_width():
+    assert float(M.force_length(M.l_opt)) == 1.0
+    for l in (M.l_opt * (1 + M.w), M.l_opt * (1 - M.w)):
+        np.testing.assert_allclose(float(M.force_length(l)), 0.05, rtol=1e-12)
+    assert float(M.force_length(M.l_opt * 1.5)) < 0.05
+
+
+def test_force_velocity_limits():
+    assert float(M.force_velocity(0.0)) == 1.0
+    eps = 1e-9
+    np.testing.assert_allclose(float(M.force_velocity(-eps)), 1.0, atol=1e-7)
+    np.testing.assert_allclose(float(M.force_velocity(eps)), 1.0, atol=1e-7)
+    np.testing.assert_allclose(float(M.force_velocity(M.v_max)), 0.0, atol=1e-15)
+    # fast lengthening: eq. 2.9 tends to N + (N - 1) / (7.56 kappa), within 1 % of N
+    lim = M.N + (M.N - 1) / (7.56 * M.kappa)
+    np.testing.assert_allclose(float(M.force_velocity(1e9)), lim, rtol=1e-6)
+    assert abs(lim - M.N) / M.N < 0.01
+    # shortening faster than v_max produces no force (the curve is clipped at 0)
+    assert float(M.force_velocity(2 * M.v_max)) == 0.0
+
+
+def test_force_velocity_slopes_continuous_closed_form():
+    # closed-form derivatives of both branches at v = 0 (Geyer's curve has a kink there)
+    vm, k, N = M.v_max, M.kappa, M.N
+    d_short = float(jax.grad(M.force_velocity)(-1e-12))
+    d_long = float(jax.grad(M.force_velocity)(1e-12))
+    np.testing.assert_allclose(d_short, -(1 + k) / vm, rtol=1e-6)
+    np.testing.assert_allclose(d_long, -(N - 1) * (1 + 7.56 * k) / vm, rtol=1e-6)
+
+
+def test_lengths_from_hip_angle():
+    ham = Muscle(phi_ref=HAM_PHI_REF, G=0.936 / 2000.0, sign=-1)
+    phi_h = 3.1
+    np.testing.assert_allclose(float(M.length(phi_h)), 0.11 + 0.5 * 0.1 * (phi_h - 3.291))
+    np.testing.assert_allclose(float(ham.length(phi_h)), 0.11 + 0.5 * 0.1 * (HAM_PHI_REF - phi_h))
+    np.testing.assert_allclose(float(ham.velocity(2.0)), -0.5 * 0.1 * 2.0)
+    assert math.isclose(HAM_PHI_REF, 2 * math.pi - 3.246)
+
+
+def test_stimulation_saturates():
+    assert float(M.stimulation(0.0)) == 0.01
+    assert float(M.stimulation(1e9)) == 1.0
+    np.testing.assert_allclose(float(M.stimulation(800.0)), 0.01 + 0.624 / 2000 * 800)
+
+
+def test_activation_dynamics_rest_is_fixed_point():
+    c = NMF()
+    from btslip_jax.legs import Leg
+
+    lg = Leg(*(jnp.asarray(v) for v in (0.0, 0.95, 0.95, 2000.0, np.pi / 2, np.pi, 0.0)))
+    z = c.neural_rest(lg.F_s)
+    np.testing.assert_allclose(np.asarray(c.neural_rhs(lg, z, 1.0)), 0.0, atol=1e-9)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-1e3, 1e3, allow_nan=False), st.floats(-1e3, 1e3, allow_nan=False),
+       st.floats(0.0, 1.0))
+def test_no_nan_over_whole_range(phi_h, phid_h, A):
+    for m in (M, Muscle(phi_ref=HAM_PHI_REF, G=0.936 / 2000.0, sign=-1)):
+        F = float(m.force(A, phi_h, phid_h))
+        g = jax.grad(lambda p, v, m=m: m.force(A, p, v), argnums=(0, 1))(phi_h, phid_h)
+        assert np.isfinite(F) and F >= 0
+        assert all(np.isfinite(float(x)) for x in g)
+        fv = float(m.force_velocity(m.velocity(phid_h)))
+        assert 0.0 <= fv <= m.N + (m.N - 1) / (7.56 * m.kappa) + 1e-12
