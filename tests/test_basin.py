@@ -1,0 +1,97 @@
+"""Basins (issue 5): cells equal one-by-one walks, resume from checkpoints, 2 devices equal 1."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import btslip_jax as bj
+from btslip_jax.basin import GRIDS, basin, sweep_states
+from btslip_jax.perturb import rotate_trunk
+from btslip_jax.walk import walk_jit
+
+# the FMCH gait at 1 m/s (find_gait(bj.fmch()); checked in test_gait.py)
+S_STAR = np.array([1.0, 1.0905786, 0.0, np.pi / 2, 0.0183976])
+
+
+class _Gait:
+    S, speed = S_STAR, 1.0
+
+
+MODEL = bj.fmch(rtol=1e-6, atol=1e-8)
+
+
+@pytest.fixture(scope="module")
+def coarse(tmp_path_factory):
+    phi, phid = GRIDS["coarse"]()
+    ck = tmp_path_factory.mktemp("ck")
+    return basin(MODEL, phi, phid, 50, gait=_Gait, checkpoint=str(ck), progress=False), ck
+
+
+def test_cells_equal_single_walks(coarse):
+    b, _ = coarse
+    rng = np.random.default_rng(0)
+    cells = rng.choice(b.stable.size, 50, replace=False)
+    assert 0 < b.stable.sum() < b.stable.size  # the grid has both outcomes
+    for c in cells:
+        i, j = np.unravel_index(c, b.stable.shape)
+        w = walk_jit(MODEL, rotate_trunk(MODEL, S_STAR, b.phi[i], b.phid[j]), 50,
+                     target_speed=1.0)
+        assert bool(w.stable) == bool(b.stable[i, j])
+        assert int(w.n_steps) == int(b.steps[i, j])
+        assert int(w.cause) == int(b.cause[i, j])
+        # XLA's arithmetic differs by ulps between batch widths; adaptive steps at rtol 1e-6
+        # amplify that over 50 steps to ~1e-7, so speeds agree to the solver tolerance
+        np.testing.assert_allclose(float(w.final_speed), b.final_speed[i, j], rtol=1e-5)
+    cell = 4 * (0.3 / np.pi * 180)
+    np.testing.assert_allclose(b.area, b.stable.sum() * cell, rtol=1e-9)
+
+
+def test_resume_identical_and_mismatch_refused(coarse):
+    b, ck = coarse
+    again = basin(MODEL, b.phi, b.phid, 50, gait=_Gait, checkpoint=str(ck), progress=False)
+    assert all(s["resumed_chunks"] == s["chunks"] for s in again.meta["sweep"])
+    np.testing.assert_array_equal(again.stable, b.stable)
+    np.testing.assert_array_equal(again.final_speed, b.final_speed)
+    with pytest.raises(ValueError, match="differ"):
+        basin(MODEL, b.phi[:-1], b.phid, 50, gait=_Gait, checkpoint=str(ck), progress=False)
+
+
+def test_states_overload_validates():
+    with pytest.raises(ValueError, match="S0"):
+        sweep_states(MODEL, np.zeros((3, 4)))
+
+
+SCRIPT = """
+import json, sys, numpy as np, jax
+import btslip_jax as bj
+from btslip_jax.basin import sweep_states
+S0 = np.array(json.loads(sys.argv[1]))
+out, info = sweep_states(bj.fmch(rtol=1e-6, atol=1e-8), S0, 20, rule="survive", progress=False,
+                         chunk_size=8)
+print(json.dumps({"devices": len(jax.devices()), "steps": out["steps"].tolist(),
+                  "speed": out["final_speed"].tolist()}))
+"""
+
+
+def test_two_devices_equal_one():
+    rng = np.random.default_rng(1)
+    S0 = np.tile(S_STAR, (12, 1))
+    S0[:, 3] += np.radians(rng.uniform(-20, 20, 12))
+    S0[:, 4] += np.radians(rng.uniform(-100, 100, 12))
+    runs = []
+    for n in (1, 2):
+        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
+               "JAX_PLATFORMS": "cpu"}
+        r = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(S0.tolist())], env=env,
+                           capture_output=True, text=True, timeout=600, check=True)
+        runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    assert [r["devices"] for r in runs] == [1, 2]
+    assert runs[0]["steps"] == runs[1]["steps"]
+    # the per-device batch is 4 lanes instead of 8: ulp-level differences, amplified by the
+    # adaptive solver (rtol 1e-6), stay at the solver tolerance
+    np.testing.assert_allclose(runs[0]["speed"], runs[1]["speed"], rtol=1e-5)
+    assert len(set(runs[0]["steps"])) > 1  # some walks fall, some go on
