@@ -43,7 +43,7 @@ def with_lqr(model, gait=None, Q=None, R=None, gain_range=GAIN_RANGE):
     policy = LQRPolicy(K=jnp.asarray(K), S_star=jnp.asarray(gait.S), U_star=U,
                        lo=gain_range[0] * U, hi=gain_range[1] * U)
     adaptive = eqx.tree_at(lambda m: m.policy, model, policy, is_leaf=lambda x: x is None)
-    return adaptive, gait, lin, np.asarray(K)
+    return replace(adaptive, name=f"adaptive_{model.name}"), gait, lin, np.asarray(K)
 
 
 def adaptive_nmf(Q=None, R=None, *, model=None, gait=None, **overrides):
@@ -53,5 +53,4 @@ def adaptive_nmf(Q=None, R=None, *, model=None, gait=None, **overrides):
     Q = None if Q is None else np.atleast_2d(Q) * (np.eye(5) if np.ndim(Q) == 0 else 1)
     m = model.controller.gains().shape[0]
     R = None if R is None else np.atleast_2d(R) * (np.eye(m) if np.ndim(R) == 0 else 1)
-    adaptive, *_ = with_lqr(model, gait, Q, R)
-    return replace(adaptive, name="adaptive_nmf")
+    return with_lqr(model, gait, Q, R)[0]

@@ -155,28 +155,36 @@ def apply_params(model, params, theta):
 # ---- the fixed point with an implicit-function-theorem JVP ---------------------------------
 
 
-def _newton(model, S0, tol, max_iter):
-    """Newton on P(S) - S = 0 from S0. Returns (S, max residual, cause of the step at S)."""
+def _newton(model, S0, tol, accept, max_iter):
+    """Newton on P(S) - S = 0 from S0, until max |P(S) - S| < tol, or until it stalls below
+    `accept` (the integration-noise floor: the residual no longer halves), or max_iter.
+    Returns (the best S seen, its max residual, the cause code of the last step evaluated)."""
 
     def f(S):
         S1, info = step_map(model, S)
         return S1 - S, (S1 - S, info.cause)
 
     def cond(c):
-        _, res, cause, k = c
-        return (res >= tol) & (cause == 0) & (k < max_iter) & jnp.isfinite(res)
+        return ~c["done"] & (c["k"] < max_iter)
 
     def body(c):
-        S, _, _, k = c
-        J, (r, cause) = jax.jacfwd(f, has_aux=True)(S)
+        S = c["S"]
+        J, (r, cause) = jax.jacfwd(f, has_aux=True)(S)  # J = dP/dS - I
         res = jnp.max(jnp.abs(r))
-        dS = jnp.linalg.solve(J, r)  # J = dP/dS - I
-        S = jnp.where((res < tol) | (cause != 0), S, S - dS)
-        return S, res, cause, k + 1
+        better = res < c["best_res"]
+        stalled = (res < accept) & (res > 0.5 * c["res"])
+        done = (res < tol) | stalled | (cause != 0) | ~jnp.isfinite(res)
+        return {"S": jnp.where(done, S, S - jnp.linalg.solve(J, r)), "res": res,
+                "best": jnp.where(better, S, c["best"]),
+                "best_res": jnp.where(better, res, c["best_res"]), "cause": cause,
+                "done": done, "k": c["k"] + 1}
 
-    init = (jnp.asarray(S0, float), jnp.asarray(1e300), jnp.asarray(0), jnp.asarray(0))
-    S, res, cause, _ = jax.lax.while_loop(cond, body, init)
-    return S, res, cause.astype(float)
+    S0 = jnp.asarray(S0, float)
+    big = jnp.asarray(1e300)
+    init = {"S": S0, "res": big, "best": S0, "best_res": big, "cause": jnp.asarray(0),
+            "done": jnp.asarray(False), "k": jnp.asarray(0)}
+    c = jax.lax.while_loop(cond, body, init)
+    return c["best"], c["best_res"], c["cause"].astype(float)
 
 
 @eqx.filter_custom_jvp
@@ -184,7 +192,8 @@ def fixed_point(theta, S_guess, obj):
     """S*(theta): Float[5] fixed point of the step map of obj.model_at(theta), with its
     residual and the cause code (as a float) of the step from it. Differentiable in theta by
     the implicit function theorem; S_guess (the Newton start) is not differentiated."""
-    return _newton(obj.model_at(theta), jax.lax.stop_gradient(S_guess), obj.tol, obj.max_iter)
+    return _newton(obj.model_at(theta), jax.lax.stop_gradient(S_guess), obj.tol, obj.accept,
+                   obj.max_iter)
 
 
 @fixed_point.def_jvp
@@ -247,6 +256,7 @@ class Objective(eqx.Module):
     weight: float = eqx.field(static=True, default=1e5)
     tau: float | None = eqx.field(static=True, default=None)
     tol: float = eqx.field(static=True, default=5e-10)
+    accept: float = eqx.field(static=True, default=1e-7)
     max_iter: int = eqx.field(static=True, default=30)
 
     @property
@@ -315,15 +325,16 @@ def _value(obj, theta, S_guess):
 
 def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, seed=0,
                    pushes=None, n_steps=8, d0=1.5, s=0.2, scale=ROBUST_SCALE, weight=1e5,
-                   rho_max=None, tau=None, tol=None, max_iter=30):
+                   rho_max=None, tau=None, tol=None, accept=None, max_iter=30):
     """The Objective `objective` ("stability", "robustness", "energy" or a callable
     (model, S_star) -> scalar) of the parameters `params` of the nmF `model`.
 
     pushes: Float[n 2] (phi rad, phid rad/s), default `push_sample(n_pushes, seed)`. n_steps,
     d0, s, scale: the robustness surrogate. weight, rho_max: the energy objective's stability
     penalty (rho_max None: set by `tune` to its initial value; inf here). tau: soft-max
-    temperature of the spectral radius (None: exact max). tol: Newton tolerance on
-    max |P(S) - S| (default max(1e-12, 0.05 rtol)).
+    temperature of the spectral radius (None: exact max). tol: Newton's target on
+    max |P(S) - S| (default max(1e-12, 0.05 rtol)); accept: the largest residual accepted
+    where Newton stalls at the integration-noise floor (default max(tol, 10 rtol)).
     Returns (Objective, theta0) with theta0 the model's own parameters, unconstrained.
     """
     if not isinstance(model.controller, NMF):
@@ -342,12 +353,13 @@ def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, s
     # Parameters as arrays, so that models at every theta share one compiled function.
     model = apply_params(model, params, theta0)
     pushes = push_sample(n_pushes, seed) if pushes is None else np.asarray(pushes, float)
-    tol = max(1e-12, 0.05 * model.rtol) if tol is None else tol
+    tol = max(1e-12, 0.05 * model.rtol) if tol is None else float(tol)
+    accept = max(tol, 10 * model.rtol) if accept is None else float(accept)
     obj = Objective(model=model, params=params, kind=objective,
                     pushes=jnp.asarray(pushes, float),
                     rho_max=jnp.asarray(np.inf if rho_max is None else rho_max, float),
                     scale=jnp.asarray(scale, float), n_steps=int(n_steps), d0=float(d0),
-                    s=float(s), weight=float(weight), tau=tau, tol=float(tol),
+                    s=float(s), weight=float(weight), tau=tau, tol=tol, accept=accept,
                     max_iter=int(max_iter))
     return obj, theta0
 
@@ -357,7 +369,7 @@ def check_aux(obj, aux):
     cause, res = int(aux["cause"]), float(aux["residual"])
     if cause != 0:
         raise RuntimeError(f"tune: the gait's step fails ({CAUSES[cause]})")
-    if not res < obj.tol:
+    if not res < obj.accept:
         raise RuntimeError(f"tune: the fixed point was not found (residual {res:.3g})")
 
 
