@@ -136,7 +136,7 @@ def exp_gaits(ctx, cfg):
 
 def torque_comparison(fmch_model, model, tr, t0, toe):
     """nmF torque over one stance of leg 1 against the FMCH law on the same motion."""
-    sel = (tr.t >= t0) & (tr.t <= toe)
+    sel = (tr.t >= t0) & (tr.t <= toe) & (tr.contact[:, 1] > 0)
     body, c = model.body, fmch_model.controller
     x_h = tr.q[sel, 0] - body.r_h * np.cos(tr.q[sel, 2])
     y_h = tr.q[sel, 1] - body.r_h * np.sin(tr.q[sel, 2])

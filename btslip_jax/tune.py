@@ -50,7 +50,8 @@ Objectives, each a pure function of theta (the fixed point is part of it):
   of a stride walked from S*(theta)), J, plus `weight` max(0, rho - rho_max)^2 with rho the
   stability objective and rho_max (default: its value at the initial parameters) the
   stability constraint (a quadratic penalty: stability is kept to within about 1e-4).
-  Minimized.
+  Optionally (speed_weight > 0) + speed_weight (v - v_ref)^2, a hold on the gait's speed v:
+  nmF's speed is an outcome of the gains, and the energy per stride falls with it. Minimized.
 - A callable ``objective(model, S_star) -> scalar`` is minimized as it is.
 
 Gradients: `jax.jacfwd` over theta (a few parameters), which works with the model's default
@@ -250,6 +251,8 @@ class Objective(eqx.Module):
     pushes: jnp.ndarray | None
     rho_max: jnp.ndarray
     scale: jnp.ndarray
+    speed_ref: jnp.ndarray
+    speed_weight: jnp.ndarray
     n_steps: int = eqx.field(static=True, default=8)
     d0: float = eqx.field(static=True, default=1.5)
     s: float = eqx.field(static=True, default=0.2)
@@ -284,7 +287,9 @@ class Objective(eqx.Module):
             energy = jnp.sum(w.info.hip_energy)
             aux["energy"] = energy
             aux["cause"] = jnp.maximum(cause, w.cause.astype(float))
-            return energy + self.weight * jnp.maximum(rho - self.rho_max, 0.0) ** 2, aux
+            aux["speed"] = jnp.sum(w.info.step_length) / jnp.sum(w.info.step_time)
+            hold = self.speed_weight * (aux["speed"] - self.speed_ref) ** 2
+            return energy + self.weight * jnp.maximum(rho - self.rho_max, 0.0) ** 2 + hold, aux
         if self.kind == "robustness":
             S0 = jax.vmap(lambda p: rotate_trunk(model, S, p[0], p[1]))(self.pushes)
 
@@ -325,13 +330,17 @@ def _value(obj, theta, S_guess):
 
 def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, seed=0,
                    pushes=None, n_steps=8, d0=1.5, s=0.2, scale=ROBUST_SCALE, weight=1e5,
-                   rho_max=None, tau=None, tol=None, accept=None, max_iter=30):
+                   rho_max=None, speed_weight=0.0, speed_ref=None, tau=None, tol=None,
+                   accept=None, max_iter=30):
     """The Objective `objective` ("stability", "robustness", "energy" or a callable
     (model, S_star) -> scalar) of the parameters `params` of the nmF `model`.
 
     pushes: Float[n 2] (phi rad, phid rad/s), default `push_sample(n_pushes, seed)`. n_steps,
     d0, s, scale: the robustness surrogate. weight, rho_max: the energy objective's stability
-    penalty (rho_max None: set by `tune` to its initial value; inf here). tau: soft-max
+    penalty (rho_max None: set by `tune` to its initial value; inf here). speed_weight,
+    speed_ref: an optional speed hold of the energy objective, + speed_weight (v - speed_ref)^2
+    with v the gait's speed (step length / step time, m/s; nmF's speed is an outcome of the
+    gains); speed_ref None: set by `tune` to the initial speed. tau: soft-max
     temperature of the spectral radius (None: exact max). tol: Newton's target on
     max |P(S) - S| (default max(1e-12, 0.05 rtol)); accept: the largest residual accepted
     where Newton stalls at the integration-noise floor (default max(tol, 10 rtol)).
@@ -358,7 +367,10 @@ def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, s
     obj = Objective(model=model, params=params, kind=objective,
                     pushes=jnp.asarray(pushes, float),
                     rho_max=jnp.asarray(np.inf if rho_max is None else rho_max, float),
-                    scale=jnp.asarray(scale, float), n_steps=int(n_steps), d0=float(d0),
+                    scale=jnp.asarray(scale, float),
+                    speed_ref=jnp.asarray(np.nan if speed_ref is None else speed_ref, float),
+                    speed_weight=jnp.asarray(speed_weight, float), n_steps=int(n_steps),
+                    d0=float(d0),
                     s=float(s), weight=float(weight), tau=tau, tol=tol, accept=accept,
                     max_iter=int(max_iter))
     return obj, theta0
@@ -386,7 +398,7 @@ def value(obj, theta, S_guess):
 
 
 def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *,
-         callback=None, progress=True, S0=None, **objective_kw):
+         callback=None, progress=True, S0=None, max_backtracks=5, **objective_kw):
     """Tune the named parameters of the nmF `model` for `objective` with an optax optimizer.
 
     objective: "stability" (minimized), "robustness" (maximized), "energy" (minimized) or a
@@ -395,11 +407,14 @@ def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *
     parameters; default optax.adam(1e-2), i.e. about 1 % steps of the log gains). steps:
     optimizer updates. callback(k, theta, value, grad, aux) -> truthy stops early. progress:
     one line per iteration on stderr. S0: Newton start for the first fixed point (default
-    NMF_SEED); every later one starts from the previous. objective_kw: `make_objective`.
+    NMF_SEED); every later one starts from the previous. max_backtracks: where an update
+    loses the gait (Newton fails or the gait's step fails), theta is moved back halfway
+    towards the last good point and the optimizer restarted there, up to this many times in
+    a row, then the run stops. objective_kw: `make_objective`.
     Returns (tuned model, history): the model at the best parameters seen, and a dict of lists
     per evaluation (objective, loss, theta, params, grad, S_star, rho, time_s) plus names,
-    best index, compile_time_s (the first evaluation), step_time_s (mean of the others) and
-    stopped (None, "callback", or the error that ended the run).
+    best index, compile_time_s (the first evaluation), step_time_s (mean of the others),
+    backtracks, and stopped (None, "callback", or the error that ended the run).
     """
     import optax
 
@@ -408,10 +423,12 @@ def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *
     S_guess = jnp.asarray(NMF_SEED if S0 is None else S0, float)
     hist = {"params_names": list(obj.params), "objective_name": str(objective),
             "sense": obj.sense, "objective": [], "loss": [], "theta": [], "params": [],
-            "grad": [], "S_star": [], "rho": [], "time_s": [], "stopped": None}
+            "grad": [], "S_star": [], "rho": [], "time_s": [], "stopped": None,
+            "backtracks": []}
     state = opt.init(theta)
     best = (np.inf, theta, 0)
-    for k in range(steps + 1):
+    good, backs, k = None, 0, 0
+    while k <= steps:
         t0 = time.perf_counter()
         try:
             v, g, aux = value_and_grad(obj, theta, S_guess)
@@ -419,12 +436,32 @@ def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *
             if not (math.isfinite(v) and np.all(np.isfinite(g))):
                 raise RuntimeError(f"tune: non-finite objective {v} or gradient {g}")
         except RuntimeError as e:
-            if k == 0:
-                raise
-            hist["stopped"] = str(e)
-            break
-        if k == 0 and objective == "energy" and objective_kw.get("rho_max") is None:
-            obj = eqx.tree_at(lambda o: o.rho_max, obj, jnp.asarray(aux["rho"], float))
+            # The update left the region where the gait exists (or its step fails): step
+            # back halfway towards the last good parameters and restart the optimizer there.
+            if good is None or backs >= max_backtracks:
+                if good is None:
+                    raise
+                hist["stopped"] = str(e)
+                break
+            backs += 1
+            hist["backtracks"].append({"eval": len(hist["loss"]), "error": str(e)})
+            if progress:
+                print(f"tune {objective} [{k}/{steps}] {e}; backtracking", file=sys.stderr,
+                      flush=True)
+            theta = good + 0.5 * (theta - good)
+            state = opt.init(theta)
+            continue
+        backs = 0
+        if good is None:
+            sets = {}
+            if objective == "energy" and objective_kw.get("rho_max") is None:
+                sets["rho_max"] = aux["rho"]
+            if objective == "energy" and objective_kw.get("speed_ref") is None:
+                sets["speed_ref"] = aux["speed"]
+            for name, val in sets.items():
+                obj = eqx.tree_at(lambda o, n=name: getattr(o, n), obj,
+                                  jnp.asarray(val, float))
+        good = theta
         loss, gl = obj.sense * v, obj.sense * g
         S_guess = jnp.asarray(aux["S_star"])
         if loss < best[0]:
@@ -449,11 +486,13 @@ def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *
             break
         if k < steps:
             theta = theta_next
+        k += 1
     times = hist["time_s"]
     hist["compile_time_s"] = times[0] if times else None
     hist["step_time_s"] = float(np.mean(times[1:])) if len(times) > 1 else None
     hist["best"] = best[2]
     hist["rho_max"] = float(obj.rho_max)
+    hist["speed_ref"] = float(obj.speed_ref)
     return obj.model_at(best[1]), hist
 
 
