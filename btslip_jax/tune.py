@@ -28,11 +28,25 @@ Objectives, each a pure function of theta (the fixed point is part of it):
   largest Floquet-multiplier modulus. All five multipliers count; nmF's speed mode (about 1.022
   at Table 3 gains, the largest) is non-neutral and is included: the objective is then the
   speed mode's modulus, and lowering it below 1 makes the gait asymptotically stable in speed.
-  Exact eigenvalues (`jnp.linalg.eigvals`, whose JVP JAX provides) of A, where A is itself a
-  `jax.jacfwd` through the step; the gradient is therefore a nested forward-over-forward
-  derivative (second derivatives of P, forward mode only). The max is smooth wherever the
-  leading multiplier is simple (or a conjugate pair); ``tau=`` > 0 replaces it by the smooth
-  soft-max tau log sum exp(|lambda|/tau). Minimized.
+  Exact eigenvalues (`jnp.linalg.eigvals`, whose JVP JAX provides) of A = `jax.jacfwd`
+  through the step. Their gradient needs second derivatives of P along the tangent
+  (dS*, dtheta), in one of two ways (`second=`):
+  "ad": nested forward-over-forward `jax.jacfwd`. On nmF this is biased: d2P/dtheta2 is off
+  by 1.9 % at rtol 1e-12 for every difference step of the check (the nested Hessian moves
+  by only 0.14 % from rtol 1e-10 to 1e-12: a bias, not noise), while
+  diffrax's event and root-finder derivatives are exact to second order on test problems
+  (1e-8). The model's vector field is not C1: f_v (eq. 2.9) has a kink at zero muscle
+  velocity (slopes 4.5 and 14.6 s/m), which the solver steps over; forward mode through the
+  fixed steps misses its second-order contribution (smoothing the kink over 0.01 m/s cuts
+  the error to 0.5-0.8 %; other such terms may remain). Through
+  dS*/dtheta = (I - A)^-1 dP/dtheta the error is amplified 45-fold (speed multiplier 1.022)
+  and the gradient's sign flips.
+  "fd" (default): the JVP of A is a central difference (step `fd_eps` = 1e-3 along the
+  tangent's direction) of forward-mode Jacobians; it agrees with central differences of the
+  objective to 3e-3 (rtol 1e-12), the noise floor of the forward-mode Jacobian, and costs
+  two more Jacobians per parameter instead of a nested derivative (a faster compile, too).
+  The max is smooth wherever the leading multiplier is simple (or a conjugate pair);
+  ``tau=`` > 0 replaces it by the soft-max tau log sum exp(|lambda|/tau). Minimized.
 - ``"robustness"``: a smooth surrogate of the basin area (Fig. 8). A fixed sample of pushes
   (`n_pushes`, default 32, cells of the paper's basin grid drawn uniformly with `seed` 0, as
   absolute (phi, phid)) is applied to S*(theta) by `rotate_trunk` (the basin's perturbation),
@@ -49,7 +63,8 @@ Objectives, each a pure function of theta (the fixed point is part of it):
 - ``"energy"``: hip energy per stride (eq. 3.1, `StepInfo.hip_energy` summed over the two steps
   of a stride walked from S*(theta)), J, plus `weight` max(0, rho - rho_max)^2 with rho the
   stability objective and rho_max (default: its value at the initial parameters) the
-  stability constraint (a quadratic penalty: stability is kept to within about 1e-4).
+  stability constraint (a quadratic penalty, weight 1e6 J: where the constraint is active
+  rho exceeds rho_max by about |grad E| / (2 weight |grad rho|), ~2e-4 on nmF).
   Optionally (speed_weight > 0) + speed_weight (v - v_ref)^2, a hold on the gait's speed v:
   nmF's speed is an outcome of the gains, and the energy per stride falls with it. Minimized.
 - A callable ``objective(model, S_star) -> scalar`` is minimized as it is.
@@ -216,6 +231,33 @@ def _fixed_point_jvp(primals, tangents):
     return out, (dS, None, None)
 
 
+def _jacobian(x, obj):
+    """A = dP/dS (jax.jacfwd) at x = (S, theta)."""
+    n = x.shape[0] - len(obj.params)
+    return jax.jacfwd(lambda s: step_map(obj.model_at(x[n:]), s)[0])(x[:n])
+
+
+@eqx.filter_custom_jvp
+def _jacobian_fd_jvp(x, obj):
+    """A = dP/dS at x = (S, theta), whose JVP (the second derivatives of P along the tangent
+    dx) is a central difference of forward-mode Jacobians, step obj.fd_eps along dx/|dx|."""
+    return _jacobian(x, obj)
+
+
+@_jacobian_fd_jvp.def_jvp
+def _jacobian_fd_jvp_rule(primals, tangents):
+    x, obj = primals
+    dx = tangents[0]
+    A = _jacobian(x, obj)
+    if dx is None:
+        return A, None
+    size = jnp.max(jnp.abs(dx))
+    u = dx / jnp.where(size > 0, size, 1.0)
+    e = obj.fd_eps
+    dA = size * (_jacobian(x + e * u, obj) - _jacobian(x - e * u, obj)) / (2 * e)
+    return A, dA
+
+
 # ---- objectives ----------------------------------------------------------------------------
 
 
@@ -256,8 +298,10 @@ class Objective(eqx.Module):
     n_steps: int = eqx.field(static=True, default=8)
     d0: float = eqx.field(static=True, default=1.5)
     s: float = eqx.field(static=True, default=0.2)
-    weight: float = eqx.field(static=True, default=1e5)
+    weight: float = eqx.field(static=True, default=1e6)
     tau: float | None = eqx.field(static=True, default=None)
+    second: str = eqx.field(static=True, default="fd")
+    fd_eps: float = eqx.field(static=True, default=1e-3)
     tol: float = eqx.field(static=True, default=5e-10)
     accept: float = eqx.field(static=True, default=1e-7)
     max_iter: int = eqx.field(static=True, default=30)
@@ -277,7 +321,10 @@ class Objective(eqx.Module):
         if callable(self.kind):
             return self.kind(model, S), aux
         if self.kind in ("stability", "energy"):
-            A = jax.jacfwd(lambda s: step_map(model, s)[0])(S)
+            if self.second == "ad":
+                A = jax.jacfwd(lambda s: step_map(model, s)[0])(S)
+            else:
+                A = _jacobian_fd_jvp(jnp.concatenate([S, theta]), self)
             rho = spectral_radius(A, self.tau)
             aux["rho"] = rho
             aux["multipliers"] = jnp.sort(jnp.abs(jnp.linalg.eigvals(A)))[::-1]
@@ -288,7 +335,9 @@ class Objective(eqx.Module):
             aux["energy"] = energy
             aux["cause"] = jnp.maximum(cause, w.cause.astype(float))
             aux["speed"] = jnp.sum(w.info.step_length) / jnp.sum(w.info.step_time)
-            hold = self.speed_weight * (aux["speed"] - self.speed_ref) ** 2
+            aux["step_length"] = jnp.mean(w.info.step_length)
+            ref = jnp.where(jnp.isnan(self.speed_ref), aux["speed"], self.speed_ref)  # unset
+            hold = self.speed_weight * (aux["speed"] - ref) ** 2
             return energy + self.weight * jnp.maximum(rho - self.rho_max, 0.0) ** 2 + hold, aux
         if self.kind == "robustness":
             S0 = jax.vmap(lambda p: rotate_trunk(model, S, p[0], p[1]))(self.pushes)
@@ -329,9 +378,9 @@ def _value(obj, theta, S_guess):
 
 
 def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, seed=0,
-                   pushes=None, n_steps=8, d0=1.5, s=0.2, scale=ROBUST_SCALE, weight=1e5,
-                   rho_max=None, speed_weight=0.0, speed_ref=None, tau=None, tol=None,
-                   accept=None, max_iter=30):
+                   pushes=None, n_steps=8, d0=1.5, s=0.2, scale=ROBUST_SCALE, weight=1e6,
+                   rho_max=None, speed_weight=0.0, speed_ref=None, tau=None, second="fd",
+                   fd_eps=1e-3, tol=None, accept=None, max_iter=30):
     """The Objective `objective` ("stability", "robustness", "energy" or a callable
     (model, S_star) -> scalar) of the parameters `params` of the nmF `model`.
 
@@ -340,7 +389,10 @@ def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, s
     penalty (rho_max None: set by `tune` to its initial value; inf here). speed_weight,
     speed_ref: an optional speed hold of the energy objective, + speed_weight (v - speed_ref)^2
     with v the gait's speed (step length / step time, m/s; nmF's speed is an outcome of the
-    gains); speed_ref None: set by `tune` to the initial speed. tau: soft-max
+    gains); speed_ref None: set by `tune` to the initial speed. second: how the multipliers'
+    gradient gets the second derivatives of P: "fd" (central differences, step fd_eps, of
+    forward-mode Jacobians along the tangent) or "ad" (nested jax.jacfwd; biased on nmF, see
+    the module docstring). tau: soft-max
     temperature of the spectral radius (None: exact max). tol: Newton's target on
     max |P(S) - S| (default max(1e-12, 0.05 rtol)); accept: the largest residual accepted
     where Newton stalls at the integration-noise floor (default max(tol, 10 rtol)).
@@ -352,6 +404,8 @@ def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, s
     if isinstance(objective, str) and objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES} or a callable, "
                          f"got {objective!r}")
+    if second not in ("fd", "ad"):
+        raise ValueError(f"second must be 'fd' or 'ad', got {second!r}")
     params = tuple(params)
     bad = [p for p in params if p not in PARAMS]
     if bad or not params:
@@ -371,7 +425,8 @@ def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, s
                     speed_ref=jnp.asarray(np.nan if speed_ref is None else speed_ref, float),
                     speed_weight=jnp.asarray(speed_weight, float), n_steps=int(n_steps),
                     d0=float(d0),
-                    s=float(s), weight=float(weight), tau=tau, tol=tol, accept=accept,
+                    s=float(s), weight=float(weight), tau=tau, second=second,
+                    fd_eps=float(fd_eps), tol=tol, accept=accept,
                     max_iter=int(max_iter))
     return obj, theta0
 

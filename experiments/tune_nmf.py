@@ -38,9 +38,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a few steps of each (smoke test)")
     ap.add_argument("--robust-steps", type=int, default=25)
-    ap.add_argument("--robust-lr", type=float, default=3e-2)
+    ap.add_argument("--robust-lr", type=float, default=1e-2)
     ap.add_argument("--energy-steps", type=int, default=40)
-    ap.add_argument("--energy-lr", type=float, default=2e-2)
+    ap.add_argument("--energy-lr", type=float, default=1e-2)
+    ap.add_argument("--speed-weight", type=float, default=1e4,
+                    help="speed hold of the equal-speed energy run, J/(m/s)^2")
     ap.add_argument("--grid", default="coarse", choices=("coarse", "paper"))
     ap.add_argument("--out", default=str(RESULTS / "tune.json"))
     a = ap.parse_args(argv)
@@ -103,26 +105,40 @@ def main(argv=None):
     }
     log(f"(a) basin factor {out['robustness']['basin_factor']:.3f}")
 
-    # ---- (b) energy at equal stability --------------------------------------------------------
-    log("(b) energy tuning ...")
-    _, he = T.tune(model, "energy", params, optax.adam(a.energy_lr), a.energy_steps)
-    j = he["best"]
-    obj_e, theta0e = T.make_objective(model, "energy", params, rho_max=he["rho_max"])
-    _, _, aux0 = T.value_and_grad(obj_e, theta0e, he["S_star"][0])
-    _, _, aux1 = T.value_and_grad(obj_e, he["theta"][j], he["S_star"][j])
-    out["energy"] = {
-        "lr": a.energy_lr, "steps": a.energy_steps, "weight": obj_e.weight,
-        "history": _hist(he), "params_before": he["params"][0], "params_after": he["params"][j],
-        "energy_before_J": float(aux0["energy"]), "energy_after_J": float(aux1["energy"]),
-        "energy_drop": 1 - float(aux1["energy"]) / float(aux0["energy"]),
-        "rho_before": float(aux0["rho"]), "rho_after": float(aux1["rho"]),
-        "multipliers_before": aux0["multipliers"].tolist(),
-        "multipliers_after": aux1["multipliers"].tolist(),
-        "gait_before": np.asarray(he["S_star"][0]).tolist(),
-        "gait_after": np.asarray(he["S_star"][j]).tolist(),
-    }
-    log(f"(b) energy {aux0['energy']:.4f} -> {aux1['energy']:.4f} J per stride, "
-        f"rho {aux0['rho']:.5f} -> {aux1['rho']:.5f}")
+    # ---- (b) energy at equal stability (speed free, and speed held) ---------------------------
+    out["energy"] = {}
+    runs = {}
+    for label, sw in (("free_speed", 0.0), ("equal_speed", a.speed_weight)):
+        log(f"(b) energy tuning, {label} ...")
+        _, he = T.tune(model, "energy", params, optax.adam(a.energy_lr), a.energy_steps,
+                       speed_weight=sw)
+        runs[label] = he
+        j = he["best"]
+        obj_e, theta0e = T.make_objective(model, "energy", params, rho_max=he["rho_max"],
+                                          speed_weight=sw, speed_ref=he["speed_ref"])
+        _, _, aux0 = T.value_and_grad(obj_e, theta0e, he["S_star"][0])
+        _, _, aux1 = T.value_and_grad(obj_e, he["theta"][j], he["S_star"][j])
+        e0, e1 = float(aux0["energy"]), float(aux1["energy"])
+        out["energy"][label] = {
+            "lr": a.energy_lr, "steps": a.energy_steps, "weight": obj_e.weight,
+            "speed_weight": sw, "history": _hist(he), "backtracks": he["backtracks"],
+            "params_before": he["params"][0], "params_after": he["params"][j],
+            "energy_before_J": e0, "energy_after_J": e1, "energy_drop": 1 - e1 / e0,
+            "speed_before": float(aux0["speed"]), "speed_after": float(aux1["speed"]),
+            "energy_per_distance_before_J_per_m": e0 / (2 * _step_length(aux0)),
+            "energy_per_distance_after_J_per_m": e1 / (2 * _step_length(aux1)),
+            "rho_before": float(aux0["rho"]), "rho_after": float(aux1["rho"]),
+            "multipliers_before": aux0["multipliers"].tolist(),
+            "multipliers_after": aux1["multipliers"].tolist(),
+            "gait_before": np.asarray(he["S_star"][0]).tolist(),
+            "gait_after": np.asarray(he["S_star"][j]).tolist(),
+        }
+        log(f"(b) {label}: energy {e0:.4f} -> {e1:.4f} J per stride, speed "
+            f"{float(aux0['speed']):.4f} -> {float(aux1['speed']):.4f} m/s, rho "
+            f"{float(aux0['rho']):.5f} -> {float(aux1['rho']):.5f}")
+    he = runs["free_speed"]
+    obj_e, theta0e = T.make_objective(model, "energy", params, rho_max=he["rho_max"],
+                                      speed_ref=he["speed_ref"])
 
     # ---- (c) gradient-free baseline: Nelder-Mead on the same objective --------------------------
     log("(c) Nelder-Mead on the energy objective ...")
@@ -166,8 +182,11 @@ def main(argv=None):
     log(f"(c) NM best {best_nm[-1]:.5f} in {len(trace)} evals (gradient {target:.5f} in "
         f"{n_grad}); NM evals to reach it: {reach_nm}")
 
-    out["time_per_step_s"] = {"robustness": hr["step_time_s"], "energy": he["step_time_s"]}
-    out["compile_s"] = {"robustness": hr["compile_time_s"], "energy": he["compile_time_s"]}
+    out["time_per_step_s"] = {"robustness": hr["step_time_s"],
+                              "energy": runs["free_speed"]["step_time_s"],
+                              "energy_equal_speed": runs["equal_speed"]["step_time_s"]}
+    out["compile_s"] = {"robustness": hr["compile_time_s"],
+                        "energy": runs["free_speed"]["compile_time_s"]}
     out["wall_s"] = time.perf_counter() - t_all
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(_jsonable(out), indent=1))
@@ -181,6 +200,10 @@ class _Gait:
 
     def __init__(self, S, speed):
         self.S, self.speed = np.asarray(S), speed
+
+
+def _step_length(aux):
+    return float(aux["step_length"])
 
 
 def _simplex(x0, step):
@@ -237,11 +260,14 @@ def _figures(out, basins, obj_r, folder):
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    r, e, g = out["robustness"], out["energy"], out["gradient_free"]
+    r, e, g = out["robustness"], out["energy"]["free_speed"], out["gradient_free"]
     axes[0].plot(r["history"]["objective"], "o-", ms=3)
     axes[0].set(xlabel="adam step", ylabel="robustness surrogate", title="(a) robustness")
     ax = axes[1]
-    ax.plot([v for v in e["history"]["objective"]], "o-", ms=3, label="energy objective")
+    ax.plot(e["history"]["objective"], "o-", ms=3, label="speed free")
+    ax.plot(out["energy"]["equal_speed"]["history"]["objective"], "s-", ms=3,
+            label="speed held")
+    ax.legend(fontsize=7, loc="center right")
     ax.set(xlabel="adam step", ylabel="J per stride", title="(b) energy at equal stability")
     ax2 = ax.twinx()
     ax2.plot(e["history"]["rho"], "r--", lw=1, label="max |multiplier|")
