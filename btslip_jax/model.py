@@ -1,7 +1,5 @@
 """A walking model: body, hip controller, optional step-to-step policy and solver settings."""
 
-import math
-
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -138,5 +136,3 @@ def replace(model: Model, **changes) -> Model:
 
     return dataclasses.replace(model, **changes)
 
-
-DEG = math.pi / 180.0
