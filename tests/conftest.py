@@ -1,5 +1,8 @@
 """Shared, session-scoped models and gaits (each gait costs a jacfwd compilation)."""
 
+import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -17,3 +20,18 @@ def nmf_model():
 @pytest.fixture(scope="session")
 def nmf_gait(nmf_model):
     return find_gait(nmf_model, S0=NMF_S0)
+
+
+def traced(model):
+    """The same model with every parameter leaf an array instead of a Python float.
+
+    filter_jit treats Python floats as static, so every parameter value would compile anew;
+    as arrays, models that differ only in parameter values share one compilation across the
+    test files.
+    """
+    return jax.tree.map(jnp.asarray, model)
+
+
+@pytest.fixture(scope="session")
+def step_jit():
+    return eqx.filter_jit(bj.step_map)

@@ -13,10 +13,10 @@ checked over the steps that it does walk.
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import traced
 from reference import walk_ref
 
 import btslip_jax as bj
@@ -26,16 +26,6 @@ S0 = (1.0, 1.0905, 0.0, math.pi / 2, 0.015)
 N_STEPS = 10
 TOL_SECTION = 1e-8  # relative, at the sections
 TOL_DENSE = 1e-7  # relative, along the dense trajectory
-
-
-def traced(model):
-    """The same model with every parameter leaf an array instead of a Python float.
-
-    filter_jit treats Python floats as static, so each parameter value would compile anew;
-    as arrays, the models of this file that differ only in G and J share one compilation
-    (with test_reference_agreement.py's ten-step walks too).
-    """
-    return jax.tree.map(jnp.asarray, model)
 
 
 def body_params(model):

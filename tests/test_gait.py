@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import traced
 from reference import walk_ref
 
 import btslip_jax as bj
@@ -31,19 +32,9 @@ def gait():
     return find_gait(bj.fmch(), 1.0)
 
 
-def traced(model):
-    """The same model with array leaves: shares compilations with the other test files."""
-    return jax.tree.map(jnp.asarray, model)
-
-
 @pytest.fixture(scope="module")
 def tight():
     return traced(bj.fmch(rtol=1e-11, atol=1e-12))
-
-
-@pytest.fixture(scope="module")
-def step_jit():
-    return eqx.filter_jit(bj.step_map)
 
 
 @pytest.fixture(scope="module")

@@ -8,11 +8,10 @@ stability is tested elsewhere.
 
 import math
 
-import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import traced
 from reference import walk_ref
 
 import btslip_jax as bj
@@ -34,24 +33,9 @@ NMF_START = (1.0237, 1.0901, 0.001, 1.5716, 0.0303)
 NMF_REF_PARAMS = {"phi_ref_HAM": 2 * math.pi - 3.246}  # the package's default HAM reading
 
 
-def traced(model):
-    """The same model with every parameter leaf an array instead of a Python float.
-
-    filter_jit treats Python floats as static, so every parameter value compiles anew; as
-    arrays, the tight FMCH models of the test files (these, the zero-torque ones of
-    test_energy.py, those of test_gait.py) share their compilations.
-    """
-    return jax.tree.map(jnp.asarray, model)
-
-
 @pytest.fixture(scope="module")
 def fmch_model():
     return traced(bj.fmch(rtol=1e-11, atol=1e-12))
-
-
-@pytest.fixture(scope="module")
-def step_jit():
-    return eqx.filter_jit(bj.step_map)
 
 
 @pytest.fixture(scope="module")
