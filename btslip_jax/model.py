@@ -86,10 +86,10 @@ def fmch(**overrides) -> Model:
 
 
 _MUSCLE_KEYS = ("phi_ref", "G", "L_mtu0", "r0", "F_max", "l_opt", "v_max_rel", "STIM0", "w",
-                "c", "N", "kappa", "rho")
+                "c", "N", "kappa", "rho", "stim_smooth")
 
 
-_POSITIVE_NEURAL = ("T", "dP", "max", "opt", "r0", "w", "kappa", "rho")
+_POSITIVE_NEURAL = ("T", "dP", "F_max", "l_opt", "r0", "w", "kappa", "rho")
 
 
 def nmf(*, dynamics=True, **overrides) -> Model:
@@ -116,11 +116,12 @@ def nmf(*, dynamics=True, **overrides) -> Model:
     named = {**neural_kw, **{f"{m}_{f}": v for m, d in per.items() for f, v in d.items()}}
     for k, v in named.items():
         _check_finite(k, v)
-        field = k.rpartition("_")[2] if k not in ("T", "dP") else k
+        field = k.partition("_")[2] if k not in ("T", "dP") else k
         if field in _POSITIVE_NEURAL and not float(v) > 0:
             raise ValueError(f"{k} must be > 0, got {v!r}")
-        if field == "G" and float(v) < 0:
-            raise ValueError(f"{k} must be >= 0 1/N, got {v!r}")
+        if field in ("G", "stim_smooth") and float(v) < 0:
+            unit = " 1/N" if field == "G" else ""
+            raise ValueError(f"{k} must be >= 0{unit}, got {v!r}")
     ctrl = NMF(dynamics=dynamics, **neural_kw)
     for m, fields in per.items():
         muscle = getattr(ctrl, m)

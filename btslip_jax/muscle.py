@@ -4,6 +4,7 @@ Only the CE of each muscle-tendon unit is modelled (no tendon): the CE length is
 """
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 
@@ -27,6 +28,7 @@ class Muscle(eqx.Module):
     N: float = 1.5  # eccentric force enhancement, dimensionless
     kappa: float = 5.0  # curvature constant, dimensionless
     rho: float = 0.5  # pennation factor, dimensionless
+    stim_smooth: float = 0.0  # width of Sat's smoothing (eq. 2.16), dimensionless (0: a clip)
     sign: int = eqx.field(static=True, default=1)
 
     @property
@@ -64,5 +66,18 @@ class Muscle(eqx.Module):
         return A * self.F_max * self.force_length(l) * self.force_velocity(self.velocity(phid_h))
 
     def stimulation(self, F_leg):
-        """Saturated stimulation Sat(STIM0 + G F_leg) (eq. 2.16), in [0.01, 1]."""
-        return jnp.clip(self.STIM0 + self.G * F_leg, 0.01, 1.0)
+        """Saturated stimulation Sat(STIM0 + G F_leg) (eq. 2.16), in [0.01, 1].
+
+        Sat is a clip, whose corner is crossed in double support when the trailing leg's spring
+        goes into tension (F_leg < 0) before take-off; the solver's forward-mode Jacobians then
+        jump by about 1e-5 relative between nearby states (its step-size control sees the state,
+        not the tangent). With `stim_smooth` = sigma > 0 (an extension, not in the paper) the
+        corners are rounded, lo + sigma softplus((u - lo) / sigma) - sigma softplus((u - hi) /
+        sigma), which differs from the clip by at most sigma ln 2 (docs/model.md).
+        """
+        lo, hi = 0.01, 1.0
+        u = self.STIM0 + self.G * F_leg
+        sigma = jnp.asarray(self.stim_smooth, float)
+        sg = jnp.where(sigma > 0, sigma, 1.0)
+        soft = lo + sg * (jax.nn.softplus((u - lo) / sg) - jax.nn.softplus((u - hi) / sg))
+        return jnp.where(sigma > 0, soft, jnp.clip(u, lo, hi))

@@ -2,6 +2,7 @@
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -79,3 +80,19 @@ def test_no_nan_over_whole_range(phi_h, phid_h, A):
         assert all(np.isfinite(float(x)) for x in g)
         fv = float(m.force_velocity(m.velocity(phid_h)))
         assert 0.0 <= fv <= m.N + (m.N - 1) / (7.56 * m.kappa) + 1e-12
+
+
+def test_stimulation_rounded_corners():
+    """stim_smooth = sigma rounds Sat's corners: within sigma ln 2 of the clip, smooth, and
+    the clip again far from the corners."""
+    sig = 1e-3
+    Ms = eqx.tree_at(lambda m: m.stim_smooth, M, sig)
+    F = np.linspace(-200.0, 4000.0, 4001)
+    clip = np.asarray(jax.vmap(M.stimulation)(F))
+    soft = np.asarray(jax.vmap(Ms.stimulation)(F))
+    assert np.max(np.abs(soft - clip)) <= sig * math.log(2) + 1e-15
+    np.testing.assert_allclose(float(Ms.stimulation(-1e4)), 0.01, atol=1e-15)
+    np.testing.assert_allclose(float(Ms.stimulation(1e6)), 1.0, atol=1e-15)
+    # the slope goes continuously from 0 to G across the lower corner (u = 0.01 at F = 0)
+    slope = jax.vmap(jax.grad(Ms.stimulation))(jnp.asarray([-50.0, 0.0, 50.0]))
+    np.testing.assert_allclose(np.asarray(slope), [0.0, M.G / 2, M.G], atol=1e-6 * M.G)
