@@ -215,12 +215,19 @@ def add_tune_args(p):
     p.add_argument("--model", choices=("nmf",), default="nmf", help="hip controller (nmf)")
     p.add_argument("--objective", choices=("stability", "robustness", "energy"),
                    default="stability", help="objective to tune for (default stability)")
-    p.add_argument("--params", nargs="+", default=["G_HAM", "G_RF"], metavar="NAME",
-                   help="parameters: G_HAM G_RF (gains, F_max units) STIM0 phi_ref_HAM ...")
+    p.add_argument("--params", nargs="+", default=None, metavar="NAME",
+                   help="parameters: G_HAM G_RF (gains, F_max units), G_scale (both gains by "
+                        "one factor), STIM0, phi_ref_HAM, ... (default: G_scale for "
+                        "robustness, G_HAM G_RF otherwise)")
     p.add_argument("--steps", type=positive_int, default=20, help="optimizer steps (default 20)")
     p.add_argument("--lr", type=positive_float, default=1e-2, help="adam step size (1e-2)")
     p.add_argument("--pushes", type=positive_int, default=32,
                    help="pushes of the robustness surrogate (default 32)")
+    p.add_argument("--speed-weight", type=float, default=0.0,
+                   help="hold the gait's speed: loss + W (v - v0)^2, W in 1/(m/s)^2 (default 0)")
+    p.add_argument("--stim-smooth", type=float, default=1e-3,
+                   help="round Sat's corners by this width (eq. 2.16; 0: the paper's clip, "
+                        "whose multiplier gradients are 5-10 %% off; default 1e-3)")
     p.add_argument("--quasi-static", action="store_true",
                    help="quasi-static activation (nmf(dynamics=False), ~10x cheaper)")
 

@@ -11,6 +11,8 @@ reparametrization, no projection):
 - ``G_HAM``, ``G_RF``: the reflex gains in units of F_max, i.e. the control input
   U = (g_HAM, g_RF) of `NMF.gains()` (default (0.936, 0.624)); g = exp(theta) (> 0, the reflex
   stays excitatory).
+- ``G_scale``: a common factor exp(theta) on both gains (1 at the model's own gains; their
+  ratio, which sets nmF's speed, is kept). Not to be combined with G_HAM or G_RF.
 - ``STIM0`` (both muscles), ``STIM0_HAM``, ``STIM0_RF``: stimulation bias, exp(theta) (> 0).
   The activation stays in [0.01, 1] through the model's own clip of STIM (eq. 2.16), so no
   bound is imposed here (where the clip is active the gradient of that muscle is zero).
@@ -29,22 +31,16 @@ Objectives, each a pure function of theta (the fixed point is part of it):
   at Table 3 gains, the largest) is non-neutral and is included: the objective is then the
   speed mode's modulus, and lowering it below 1 makes the gait asymptotically stable in speed.
   Exact eigenvalues (`jnp.linalg.eigvals`, whose JVP JAX provides) of A = `jax.jacfwd`
-  through the step. Their gradient needs second derivatives of P along the tangent
-  (dS*, dtheta), in one of two ways (`second=`):
-  "ad": nested forward-over-forward `jax.jacfwd`. On nmF this is biased: d2P/dtheta2 is off
-  by 1.9 % at rtol 1e-12 for every difference step of the check (the nested Hessian moves
-  by only 0.14 % from rtol 1e-10 to 1e-12: a bias, not noise), while
-  diffrax's event and root-finder derivatives are exact to second order on test problems
-  (1e-8). The model's vector field is not C1: f_v (eq. 2.9) has a kink at zero muscle
-  velocity (slopes 4.5 and 14.6 s/m), which the solver steps over; forward mode through the
-  fixed steps misses its second-order contribution (smoothing the kink over 0.01 m/s cuts
-  the error to 0.5-0.8 %; other such terms may remain). Through
-  dS*/dtheta = (I - A)^-1 dP/dtheta the error is amplified 45-fold (speed multiplier 1.022)
-  and the gradient's sign flips.
-  "fd" (default): the JVP of A is a central difference (step `fd_eps` = 1e-3 along the
-  tangent's direction) of forward-mode Jacobians; it agrees with central differences of the
-  objective to 3e-3 (rtol 1e-12), the noise floor of the forward-mode Jacobian, and costs
-  two more Jacobians per parameter instead of a nested derivative (a faster compile, too).
+  through the step; their gradient needs second derivatives of P along the tangent
+  (dS*, dtheta), by nested forward mode (`jax.jacfwd` of that `jax.jacfwd`). Those are only
+  as good as the forward-mode Jacobian is smooth in the state, and with the paper's Sat
+  (eq. 2.16, a clip) it is not: the trailing leg's spring goes into tension just before
+  take-off, Sat's corner is crossed, and A jumps by about 1e-5 relative between states 1e-7
+  apart (the step-size controller watches the state, not its tangent), so nested forward mode
+  and finite differences disagree by 5-10 %. Build the model with `stim_smooth` > 0 (nmf(...,
+  stim_smooth=1e-3), rounding Sat's corners by at most 7e-4 in STIM): then nested forward
+  mode agrees with central differences of A to 2e-5 (rtol 1e-10). `make_objective` warns when
+  the multipliers are needed and Sat is a clip.
   The max is smooth wherever the leading multiplier is simple (or a conjugate pair);
   ``tau=`` > 0 replaces it by the soft-max tau log sum exp(|lambda|/tau). Minimized.
 - ``"robustness"``: a smooth surrogate of the basin area (Fig. 8). A fixed sample of pushes
@@ -59,7 +55,11 @@ Objectives, each a pure function of theta (the fixed point is part of it):
   except where a sample's survival flips, and there the jump is small (the term is ~0 on both
   sides whenever the near-failing walk is still far from the gait after N steps). On the
   Table 3 quasi-static nmF gait and the coarse grid the score is 0.37 against a stable
-  fraction 0.39 (50 steps, "settled"). Maximized.
+  fraction 0.39 (50 steps, "settled"). Optionally (speed_weight > 0) minus the speed hold
+  below: the basin grows with the gains' common scale (areas 6600, 9007, 11070, 12170 and
+  13613 deg^2/s at 0.8, 1, 1.25, 1.5, 2 x Table 3, coarse grid), but their ratio sets the
+  speed, and the surrogate is 30 times steeper along the ratio than along the scale, so an
+  unheld run trades speed for pushes that happen to end near the gait. Maximized.
 - ``"energy"``: hip energy per stride (eq. 3.1, `StepInfo.hip_energy` summed over the two steps
   of a stride walked from S*(theta)), J, plus `weight` max(0, rho - rho_max)^2 with rho the
   stability objective and rho_max (default: its value at the initial parameters) the
@@ -80,6 +80,7 @@ under the forward-mode fixed point and multipliers used here.
 import math
 import sys
 import time
+import warnings
 from collections.abc import Callable
 
 import equinox as eqx
@@ -101,10 +102,12 @@ nmF at Table 3 gains)."""
 OBJECTIVES = ("stability", "robustness", "energy")
 SENSE = {"stability": 1.0, "robustness": -1.0, "energy": 1.0}  # +1 minimize, -1 maximize
 
-# name -> (transform, fields of the controller it sets); "gain:i" is U[i] of NMF.gains().
+# name -> (transform, fields of the controller it sets); "gain:i" is U[i] of NMF.gains(),
+# "gain:scale" a common factor on U (1 at the model's gains).
 PARAMS = {
     "G_HAM": ("log", "gain:0"),
     "G_RF": ("log", "gain:1"),
+    "G_scale": ("log", "gain:scale"),
     "STIM0": ("log", ("HAM.STIM0", "RF.STIM0")),
     "STIM0_HAM": ("log", ("HAM.STIM0",)),
     "STIM0_RF": ("log", ("RF.STIM0",)),
@@ -128,7 +131,9 @@ def natural_values(model, params):
     out = []
     for name in params:
         _, fields = PARAMS[name]
-        if isinstance(fields, str):
+        if fields == "gain:scale":
+            out.append(jnp.asarray(1.0))
+        elif isinstance(fields, str):
             out.append(ctrl.gains()[int(fields.split(":")[1])])
         else:
             out.append(jnp.asarray(_get(ctrl, fields[0]), float))
@@ -157,7 +162,8 @@ def apply_params(model, params, theta):
     for name, v in zip(params, values, strict=True):
         _, fields = PARAMS[name]
         if isinstance(fields, str):
-            U = U.at[int(fields.split(":")[1])].set(v)
+            index = fields.split(":")[1]
+            U = U * v if index == "scale" else U.at[int(index)].set(v)
             gains = True
             continue
         for f in fields:
@@ -231,33 +237,6 @@ def _fixed_point_jvp(primals, tangents):
     return out, (dS, None, None)
 
 
-def _jacobian(x, obj):
-    """A = dP/dS (jax.jacfwd) at x = (S, theta)."""
-    n = x.shape[0] - len(obj.params)
-    return jax.jacfwd(lambda s: step_map(obj.model_at(x[n:]), s)[0])(x[:n])
-
-
-@eqx.filter_custom_jvp
-def _jacobian_fd_jvp(x, obj):
-    """A = dP/dS at x = (S, theta), whose JVP (the second derivatives of P along the tangent
-    dx) is a central difference of forward-mode Jacobians, step obj.fd_eps along dx/|dx|."""
-    return _jacobian(x, obj)
-
-
-@_jacobian_fd_jvp.def_jvp
-def _jacobian_fd_jvp_rule(primals, tangents):
-    x, obj = primals
-    dx = tangents[0]
-    A = _jacobian(x, obj)
-    if dx is None:
-        return A, None
-    size = jnp.max(jnp.abs(dx))
-    u = dx / jnp.where(size > 0, size, 1.0)
-    e = obj.fd_eps
-    dA = size * (_jacobian(x + e * u, obj) - _jacobian(x - e * u, obj)) / (2 * e)
-    return A, dA
-
-
 # ---- objectives ----------------------------------------------------------------------------
 
 
@@ -300,8 +279,6 @@ class Objective(eqx.Module):
     s: float = eqx.field(static=True, default=0.2)
     weight: float = eqx.field(static=True, default=1e6)
     tau: float | None = eqx.field(static=True, default=None)
-    second: str = eqx.field(static=True, default="fd")
-    fd_eps: float = eqx.field(static=True, default=1e-3)
     tol: float = eqx.field(static=True, default=5e-10)
     accept: float = eqx.field(static=True, default=1e-7)
     max_iter: int = eqx.field(static=True, default=30)
@@ -320,25 +297,24 @@ class Objective(eqx.Module):
         aux = {"S_star": S, "residual": res, "cause": cause}
         if callable(self.kind):
             return self.kind(model, S), aux
+        if self.kind in ("energy", "robustness"):
+            # the gait's stride: hip energy (eq. 3.1) and speed, for the energy and the hold
+            w = walk(model, S, 2, rule="survive")
+            aux["energy"] = jnp.sum(w.info.hip_energy)
+            aux["cause"] = jnp.maximum(cause, w.cause.astype(float))
+            aux["speed"] = jnp.sum(w.info.step_length) / jnp.sum(w.info.step_time)
+            aux["step_length"] = jnp.mean(w.info.step_length)
+            ref = jnp.where(jnp.isnan(self.speed_ref), aux["speed"], self.speed_ref)  # unset
+            hold = self.sense * self.speed_weight * (aux["speed"] - ref) ** 2  # in the loss: +
         if self.kind in ("stability", "energy"):
-            if self.second == "ad":
-                A = jax.jacfwd(lambda s: step_map(model, s)[0])(S)
-            else:
-                A = _jacobian_fd_jvp(jnp.concatenate([S, theta]), self)
+            A = jax.jacfwd(lambda s: step_map(model, s)[0])(S)
             rho = spectral_radius(A, self.tau)
             aux["rho"] = rho
             aux["multipliers"] = jnp.sort(jnp.abs(jnp.linalg.eigvals(A)))[::-1]
             if self.kind == "stability":
                 return rho, aux
-            w = walk(model, S, 2, rule="survive")
-            energy = jnp.sum(w.info.hip_energy)
-            aux["energy"] = energy
-            aux["cause"] = jnp.maximum(cause, w.cause.astype(float))
-            aux["speed"] = jnp.sum(w.info.step_length) / jnp.sum(w.info.step_time)
-            aux["step_length"] = jnp.mean(w.info.step_length)
-            ref = jnp.where(jnp.isnan(self.speed_ref), aux["speed"], self.speed_ref)  # unset
-            hold = self.speed_weight * (aux["speed"] - ref) ** 2
-            return energy + self.weight * jnp.maximum(rho - self.rho_max, 0.0) ** 2 + hold, aux
+            penalty = self.weight * jnp.maximum(rho - self.rho_max, 0.0) ** 2
+            return aux["energy"] + penalty + hold, aux
         if self.kind == "robustness":
             S0 = jax.vmap(lambda p: rotate_trunk(model, S, p[0], p[1]))(self.pushes)
 
@@ -350,12 +326,13 @@ class Objective(eqx.Module):
 
             score, d = jax.vmap(one)(S0)
             aux["distance"] = d
-            return jnp.mean(score), aux
+            aux["surrogate"] = jnp.mean(score)
+            return aux["surrogate"] + hold, aux
         raise ValueError(f"unknown objective {self.kind!r}")
 
 
 # aux scalars whose gradients value_and_grad returns too (as aux["grad_NAME"])
-SCALARS = {"stability": ("rho",), "energy": ("rho", "energy")}
+SCALARS = {"stability": ("rho",), "energy": ("rho", "energy"), "robustness": ("surrogate",)}
 
 
 @eqx.filter_jit
@@ -379,20 +356,18 @@ def _value(obj, theta, S_guess):
 
 def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, seed=0,
                    pushes=None, n_steps=8, d0=1.5, s=0.2, scale=ROBUST_SCALE, weight=1e6,
-                   rho_max=None, speed_weight=0.0, speed_ref=None, tau=None, second="fd",
-                   fd_eps=1e-3, tol=None, accept=None, max_iter=30):
+                   rho_max=None, speed_weight=0.0, speed_ref=None, tau=None, tol=None, accept=None,
+                   max_iter=30):
     """The Objective `objective` ("stability", "robustness", "energy" or a callable
     (model, S_star) -> scalar) of the parameters `params` of the nmF `model`.
 
     pushes: Float[n 2] (phi rad, phid rad/s), default `push_sample(n_pushes, seed)`. n_steps,
     d0, s, scale: the robustness surrogate. weight, rho_max: the energy objective's stability
     penalty (rho_max None: set by `tune` to its initial value; inf here). speed_weight,
-    speed_ref: an optional speed hold of the energy objective, + speed_weight (v - speed_ref)^2
+    speed_ref: an optional speed hold of the energy and robustness objectives, a loss
+    speed_weight (v - speed_ref)^2
     with v the gait's speed (step length / step time, m/s; nmF's speed is an outcome of the
-    gains); speed_ref None: set by `tune` to the initial speed. second: how the multipliers'
-    gradient gets the second derivatives of P: "fd" (central differences, step fd_eps, of
-    forward-mode Jacobians along the tangent) or "ad" (nested jax.jacfwd; biased on nmF, see
-    the module docstring). tau: soft-max
+    gains); speed_ref None: set by `tune` to the initial speed. tau: soft-max
     temperature of the spectral radius (None: exact max). tol: Newton's target on
     max |P(S) - S| (default max(1e-12, 0.05 rtol)); accept: the largest residual accepted
     where Newton stalls at the integration-noise floor (default max(tol, 10 rtol)).
@@ -404,12 +379,20 @@ def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, s
     if isinstance(objective, str) and objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES} or a callable, "
                          f"got {objective!r}")
-    if second not in ("fd", "ad"):
-        raise ValueError(f"second must be 'fd' or 'ad', got {second!r}")
     params = tuple(params)
     bad = [p for p in params if p not in PARAMS]
     if bad or not params:
         raise ValueError(f"unknown parameters {bad}; choose from {sorted(PARAMS)}")
+    if "G_scale" in params and {"G_HAM", "G_RF"} & set(params):
+        raise ValueError("G_scale and G_HAM/G_RF set the same gains; choose one")
+    if len(set(params)) != len(params):
+        raise ValueError(f"parameters repeat: {params}")
+    ctrl = model.controller
+    if objective in ("stability", "energy") and not (
+            float(ctrl.HAM.stim_smooth) > 0 and float(ctrl.RF.stim_smooth) > 0):
+        warnings.warn(f"{objective}: the multipliers' gradient is inaccurate (5-10 %) with the "
+                      "paper's clipped Sat; build the model with stim_smooth > 0, e.g. "
+                      "nmf(stim_smooth=1e-3) (btslip_jax.tune docstring)", stacklevel=2)
     if model.adjoint != "forward":
         model = replace(model, adjoint="forward")
     theta0 = to_theta(params, natural_values(model, params))
@@ -425,8 +408,7 @@ def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, s
                     speed_ref=jnp.asarray(np.nan if speed_ref is None else speed_ref, float),
                     speed_weight=jnp.asarray(speed_weight, float), n_steps=int(n_steps),
                     d0=float(d0),
-                    s=float(s), weight=float(weight), tau=tau, second=second,
-                    fd_eps=float(fd_eps), tol=tol, accept=accept,
+                    s=float(s), weight=float(weight), tau=tau, tol=tol, accept=accept,
                     max_iter=int(max_iter))
     return obj, theta0
 
@@ -511,7 +493,7 @@ def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *
             sets = {}
             if objective == "energy" and objective_kw.get("rho_max") is None:
                 sets["rho_max"] = aux["rho"]
-            if objective == "energy" and objective_kw.get("speed_ref") is None:
+            if "speed" in aux and objective_kw.get("speed_ref") is None:
                 sets["speed_ref"] = aux["speed"]
             for name, val in sets.items():
                 obj = eqx.tree_at(lambda o, n=name: getattr(o, n), obj,
@@ -562,12 +544,14 @@ def cmd_tune(args):
 
     if args.model != "nmf":
         raise ValueError("tune supports --model nmf only")
-    model = nmf(dynamics=not args.quasi_static)
-    tuned, h = tune(model, args.objective, tuple(args.params), optax.adam(args.lr), args.steps,
-                    progress=True, n_pushes=args.pushes)
+    model = nmf(dynamics=not args.quasi_static, stim_smooth=args.stim_smooth)
+    params = args.params or (["G_scale"] if args.objective == "robustness" else ["G_HAM", "G_RF"])
+    tuned, h = tune(model, args.objective, tuple(params), optax.adam(args.lr), args.steps,
+                    progress=True, n_pushes=args.pushes, speed_weight=args.speed_weight)
     return {"model": args.model, "quasi_static": args.quasi_static, "objective": args.objective,
             "sense": "maximize" if h["sense"] < 0 else "minimize", "lr": args.lr,
-            "steps": args.steps, "params": h["params_names"],
+            "steps": args.steps, "params": h["params_names"], "stim_smooth": args.stim_smooth,
+            "speed_weight": args.speed_weight,
             "params_before": h["params"][0], "params_after": h["params"][h["best"]],
             "objective_before": h["objective"][0], "objective_after": h["objective"][h["best"]],
             "objective_history": h["objective"], "rho_history": h["rho"],

@@ -10,7 +10,8 @@ surrogate the relative error is 3e-4 at h = 1e-3, 2e-5 at 3e-4, 2e-7 at 1e-4, 1e
 All on quasi-static nmF (nmf(dynamics=False), ~10x cheaper than with activation dynamics).
 The cold jit compile of each objective takes 1-5 min on a small CPU machine; the fast tests
 share one compile (robustness, 4 pushes, 2 steps); the other objectives are marked slow.
-The stability objective's bound is looser (1e-2): see its test.
+Sat's corners are rounded (stim_smooth 1e-3) so that second derivatives (the multipliers'
+gradient) are accurate: see btslip_jax.tune.
 """
 
 import math
@@ -40,7 +41,7 @@ S_QS = np.array([1.0631409459, 1.0887928456, 0.0004209873, 1.5714075106, 0.04067
 
 
 def tight():
-    return bj.nmf(dynamics=False, rtol=1e-10, atol=1e-11)
+    return bj.nmf(dynamics=False, rtol=1e-10, atol=1e-11, stim_smooth=1e-3)
 
 
 def central(obj, theta, S, h=H, key=None):
@@ -79,6 +80,18 @@ def test_params_roundtrip():
     np.testing.assert_allclose(T.natural_values(m2, names), T.from_theta(names, th2))
 
 
+def test_gain_scale_param():
+    m = bj.nmf(dynamics=False)
+    th = T.to_theta(("G_scale",), T.natural_values(m, ("G_scale",)))
+    np.testing.assert_allclose(th, [0.0], atol=1e-15)
+    m2 = T.apply_params(m, ("G_scale",), th + math.log(1.5))
+    np.testing.assert_allclose(m2.controller.gains(), 1.5 * np.array([0.936, 0.624]), rtol=1e-12)
+    with pytest.raises(ValueError, match="same gains"):
+        T.make_objective(m, "robustness", params=("G_scale", "G_HAM"))
+    with pytest.raises(ValueError, match="repeat"):
+        T.make_objective(m, "robustness", params=("STIM0", "STIM0"))
+
+
 def test_validation():
     with pytest.raises(ValueError, match="nmF"):
         T.make_objective(bj.fmch(), "stability")
@@ -86,7 +99,8 @@ def test_validation():
         T.make_objective(bj.nmf(), "speed")
     with pytest.raises(ValueError, match="unknown parameters"):
         T.make_objective(bj.nmf(), "stability", params=("G_XYZ",))
-    obj, _ = T.make_objective(bj.replace(bj.nmf(), adjoint="reverse"), "stability")
+    obj, _ = T.make_objective(bj.replace(bj.nmf(stim_smooth=1e-3), adjoint="reverse"),
+                              "stability")
     assert obj.model.adjoint == "forward"
 
 
@@ -140,25 +154,22 @@ def test_tune_improves_robustness(robust):
 
 @pytest.mark.slow
 def test_stability_gradient_matches_central_differences():
-    """The multipliers' gradient needs second derivatives of P. Nested jax.jacfwd gets them
-    wrong on nmF (1.9 % off in d2P/dtheta2 at rtol 1e-12, independent of the solver tolerance
-    and of the difference step; largely the kink of f_v at zero muscle velocity, which the
-    solver steps over), and dS*/dtheta = (I - A)^-1 dP/dtheta amplifies the error 45-fold
-    (speed multiplier 1.022), enough to flip the gradient's sign. The default second="fd"
-    takes them as central differences of forward-mode Jacobians. Its agreement with central
-    differences of the objective is limited by the noise of the forward-mode Jacobian (about
-    5e-8 at rtol 1e-12): measured 3e-3 relative at h = 1e-3 (6e-3 at 3e-3, 1.5e-2 at 3e-4),
-    so the bound here is 1e-2, not 1e-4."""
-    m = bj.nmf(dynamics=False, rtol=1e-12, atol=1e-13)
-    obj, theta = T.make_objective(m, "stability")
+    """The multipliers' gradient needs second derivatives of P (nested jax.jacfwd); with Sat's
+    corners rounded (stim_smooth, see btslip_jax.tune) they match central differences."""
+    obj, theta = T.make_objective(tight(), "stability")
     v, g, aux = T.value_and_grad(obj, theta, S_QS)
     T.check_aux(obj, aux)
     assert v == pytest.approx(1.022, abs=2e-3)  # the speed multiplier leads
     assert v == pytest.approx(aux["multipliers"][0])
-    g_fd = central(obj, theta, aux["S_star"], h=1e-3)
-    assert relerr(g, g_fd) < 1e-2, (g, g_fd)
-    _, h = T.tune(m, "stability", steps=2, progress=False, S0=aux["S_star"])
+    g_fd = central(obj, theta, aux["S_star"])
+    assert relerr(g, g_fd) < GRAD_RTOL, (g, g_fd)
+    _, h = T.tune(tight(), "stability", steps=2, progress=False, S0=aux["S_star"])
     assert h["objective"][-1] < h["objective"][0]
+
+
+def test_stability_warns_with_clipped_sat():
+    with pytest.warns(UserWarning, match="stim_smooth"):
+        T.make_objective(bj.nmf(dynamics=False), "stability")
 
 
 @pytest.mark.slow
