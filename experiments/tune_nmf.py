@@ -1,8 +1,11 @@
 """Gradient-based tuning of the nmF reflex gains (issue 7): what it buys, and at what cost.
 
-(a) Robustness: maximize the smooth basin surrogate (btslip_jax.tune, "robustness") over
-    U = (g_HAM, g_RF) and measure the real basin (btslip_jax.basin.basin, 50 steps, "settled",
-    coarse grid 16 x 21) before and after on the same grid: the area factor.
+(a) Robustness: maximize the smooth basin surrogate (btslip_jax.tune, "robustness", pushes:
+    all 336 cells of the coarse grid, 12 steps) over the common scale of U = (g_HAM, g_RF)
+    ("G_scale"; their ratio sets nmF's speed, and along it the surrogate misleads: see the
+    tune docstring) and measure the real basin (btslip_jax.basin.basin, 50 steps, "settled",
+    the paper's 61 x 62 grid, as in the basin issue) before and after: the area factor.
+    --dynamics-basin also measures the nmF with activation dynamics at the same gains.
 (b) Energy: minimize the hip energy per stride (eq. 3.1) with the stability penalty
     (max multiplier modulus <= its initial value): energy drop at equal stability.
 (c) Gradient-free baseline: scipy Nelder-Mead on the same energy objective (same theta,
@@ -12,7 +15,8 @@
     Nelder-Mead's best.
 
 Model: quasi-static nmF (bj.nmf(dynamics=False), Table 3, ~10x cheaper to simulate than with
-activation dynamics), default solver tolerances. Writes experiments/results/tune.json and
+activation dynamics) with Sat's corners rounded (stim_smooth 1e-3, so that the multipliers'
+gradients are right), default solver tolerances. Writes experiments/results/tune.json and
 tune_basin.png, tune_history.png. Run: python experiments/tune_nmf.py [--quick]
 (~15-20 min on 2 CPU cores, most of it jit compilation; --quick: a few steps of each).
 """
@@ -37,13 +41,17 @@ def log(msg):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a few steps of each (smoke test)")
-    ap.add_argument("--robust-steps", type=int, default=25)
-    ap.add_argument("--robust-lr", type=float, default=1e-2)
+    ap.add_argument("--robust-steps", type=int, default=20)
+    ap.add_argument("--robust-lr", type=float, default=5e-2)
+    ap.add_argument("--robust-n-steps", type=int, default=12, help="steps of each push walk")
     ap.add_argument("--energy-steps", type=int, default=40)
     ap.add_argument("--energy-lr", type=float, default=1e-2)
     ap.add_argument("--speed-weight", type=float, default=1e4,
                     help="speed hold of the equal-speed energy run, J/(m/s)^2")
-    ap.add_argument("--grid", default="coarse", choices=("coarse", "paper"))
+    ap.add_argument("--grid", default="paper", choices=("coarse", "paper"),
+                    help="grid of the measured basins (default: the paper's)")
+    ap.add_argument("--dynamics-basin", action="store_true",
+                    help="also measure the basins of nmF with activation dynamics (~10 min)")
     ap.add_argument("--out", default=str(RESULTS / "tune.json"))
     a = ap.parse_args(argv)
     if a.quick:
@@ -61,23 +69,29 @@ def main(argv=None):
     from btslip_jax import tune as T
     from btslip_jax.basin import GRIDS, basin
     from btslip_jax.basin import versions as stack_versions
+    from btslip_jax.gait import find_gait
     from btslip_jax.step import step_map
 
     t_all = time.perf_counter()
-    model = bj.nmf(dynamics=False)
+    model = bj.nmf(dynamics=False, stim_smooth=1e-3)
     params = ("G_HAM", "G_RF")
-    out = {"model": "nmf(dynamics=False) (quasi-static activation), Table 3, rtol 1e-8",
-           "params": list(params), "versions": stack_versions()}
+    out = {"model": "nmf(dynamics=False, stim_smooth=1e-3) (quasi-static activation), Table 3, "
+                    "rtol 1e-8", "params": list(params), "versions": stack_versions()}
     step_info = eqx.filter_jit(step_map)
 
     # ---- (a) robustness ---------------------------------------------------------------------
     log("(a) robustness tuning ...")
-    tuned_r, hr = T.tune(model, "robustness", params, optax.adam(a.robust_lr), a.robust_steps)
-    obj_r, theta0 = T.make_objective(model, "robustness", params)
+    params_r = ("G_scale",)
+    pushes = T.push_sample(len(GRIDS["coarse"]()[0]) * len(GRIDS["coarse"]()[1]), 0,
+                           GRIDS["coarse"]())
+    kw_r = {"pushes": pushes, "n_steps": a.robust_n_steps}
+    tuned_r, hr = T.tune(model, "robustness", params_r, optax.adam(a.robust_lr),
+                         a.robust_steps, **kw_r)
+    obj_r, theta0 = T.make_objective(model, "robustness", params_r, **kw_r)
     i_best = hr["best"]
     theta_best = np.asarray(hr["theta"][i_best])
     phi, phid = GRIDS[a.grid]()
-    basins = {}
+    basins, dyn_basins = {}, {}
     for label, theta in (("before", np.asarray(theta0)), ("after", theta_best)):
         m = obj_r.model_at(jnp.asarray(theta))
         S = np.asarray(hr["S_star"][0 if label == "before" else i_best])
@@ -87,8 +101,16 @@ def main(argv=None):
         b = basin(m, phi, phid, 50, gait=gait, progress=False)
         basins[label] = b
         log(f"basin {label}: area {b.area:.0f} deg^2/s, fraction {b.fraction:.3f}")
+        if a.dynamics_basin:  # the same gains on nmF with activation dynamics
+            md = bj.nmf(stim_smooth=1e-3)
+            md = eqx.tree_at(lambda mo: mo.controller, md,
+                             md.controller.with_gains(m.controller.gains()))
+            bd = basin(md, phi, phid, 50, gait=find_gait(md, S0=S), progress=False)
+            dyn_basins[label] = bd
+            log(f"basin {label} (activation dynamics): area {bd.area:.0f} deg^2/s")
     out["robustness"] = {
-        "lr": a.robust_lr, "steps": a.robust_steps, "n_pushes": int(obj_r.pushes.shape[0]),
+        "params": list(params_r), "lr": a.robust_lr, "steps": a.robust_steps,
+        "n_pushes": int(obj_r.pushes.shape[0]), "pushes": "all cells of the coarse grid",
         "surrogate": {"n_steps": obj_r.n_steps, "d0": obj_r.d0, "s": obj_r.s,
                       "scale": np.asarray(obj_r.scale).tolist(), "seed": 0},
         "history": _hist(hr),
@@ -100,6 +122,10 @@ def main(argv=None):
         "basin_fraction_after": basins["after"].fraction,
         "basin_factor": basins["after"].area / max(basins["before"].area, 1e-300),
         "basin_wall_s": [basins[k].meta["wall_s"] for k in ("before", "after")],
+        "gains_before": np.asarray(obj_r.model_at(jnp.asarray(theta0)).controller.gains()),
+        "gains_after": np.asarray(obj_r.model_at(jnp.asarray(theta_best)).controller.gains()),
+        "dynamics_basin_area_before": dyn_basins["before"].area if dyn_basins else None,
+        "dynamics_basin_area_after": dyn_basins["after"].area if dyn_basins else None,
         "gait_speed_before": basins["before"].meta["gait_speed"],
         "gait_speed_after": basins["after"].meta["gait_speed"],
     }
@@ -243,12 +269,12 @@ def _figures(out, basins, obj_r, folder):
     pushes = np.asarray(obj_r.pushes)
     for ax, key in zip(axes, ("before", "after"), strict=True):
         b = basins[key]
-        p = out["robustness"][f"params_{key}"]
+        g = out["robustness"][f"gains_{key}"]
         ext = [b.phid[0] / DEG, b.phid[-1] / DEG, b.phi[0] / DEG, b.phi[-1] / DEG]
         ax.imshow(b.stable, origin="lower", aspect="auto", extent=ext, cmap="Greens",
                   vmin=0, vmax=1.5)
-        ax.plot(pushes[:, 1] / DEG, pushes[:, 0] / DEG, "k.", ms=4, label="surrogate pushes")
-        ax.set_title(f"{key}: g_HAM={p['G_HAM']:.3f}, g_RF={p['G_RF']:.3f}\n"
+        ax.plot(pushes[:, 1] / DEG, pushes[:, 0] / DEG, "k.", ms=1.5, label="surrogate pushes")
+        ax.set_title(f"{key}: g_HAM={g[0]:.3f}, g_RF={g[1]:.3f}\n"
                      f"area {b.area:.0f} deg$^2$/s ({b.fraction:.0%} of cells)", fontsize=9)
         ax.set_xlabel("phid (deg/s)")
     axes[0].set_ylabel("phi (deg)")
