@@ -18,7 +18,8 @@ Model: quasi-static nmF (bj.nmf(dynamics=False), Table 3, ~10x cheaper to simula
 activation dynamics) with Sat's corners rounded (stim_smooth 1e-3, so that the multipliers'
 gradients are right), default solver tolerances. Writes experiments/results/tune.json and
 tune_basin.png, tune_history.png. Run: python experiments/tune_nmf.py [--quick]
-(~15-20 min on 2 CPU cores, most of it jit compilation; --quick: a few steps of each).
+(16 min on 2 CPU cores with --dynamics-basin, as for the committed results; --quick: a
+few steps of each).
 """
 
 import argparse
