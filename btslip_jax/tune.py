@@ -131,10 +131,9 @@ def natural_values(model, params):
     out = []
     for name in params:
         _, fields = PARAMS[name]
-        if fields == "gain:scale":
-            out.append(jnp.asarray(1.0))
-        elif isinstance(fields, str):
-            out.append(ctrl.gains()[int(fields.split(":")[1])])
+        if isinstance(fields, str):
+            index = fields.split(":")[1]
+            out.append(jnp.asarray(1.0) if index == "scale" else ctrl.gains()[int(index)])
         else:
             out.append(jnp.asarray(_get(ctrl, fields[0]), float))
     return jnp.stack(out)

@@ -83,8 +83,8 @@ def main(argv=None):
     # ---- (a) robustness ---------------------------------------------------------------------
     log("(a) robustness tuning ...")
     params_r = ("G_scale",)
-    pushes = T.push_sample(len(GRIDS["coarse"]()[0]) * len(GRIDS["coarse"]()[1]), 0,
-                           GRIDS["coarse"]())
+    coarse = GRIDS["coarse"]()
+    pushes = T.push_sample(coarse[0].size * coarse[1].size, 0, coarse)  # every cell
     kw_r = {"pushes": pushes, "n_steps": a.robust_n_steps}
     tuned_r, hr = T.tune(model, "robustness", params_r, optax.adam(a.robust_lr),
                          a.robust_steps, **kw_r)
