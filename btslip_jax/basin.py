@@ -12,7 +12,6 @@ import numpy as np
 from btslip_jax.gait import find_gait
 from btslip_jax.perturb import rotate_trunk
 from btslip_jax.sweep import sweep
-from btslip_jax.walk import walk
 
 DEG = math.pi / 180.0
 
@@ -51,42 +50,10 @@ class Basin(NamedTuple):
     meta: dict
 
 
-def walk_cells(model, S0, clock, steps, target_speed=None):
-    """Walk every row of S0: Float[B 5] (clocks Float[B], s) `steps` steps in one vmapped
-    call. Returns a dict of [B] arrays: steps done, cause, final state S and clock, and the
-    mid-stance speeds Float[B steps+1]."""
-
-    def one(S, c):
-        w = walk(model, S, steps, rule="survive", target_speed=target_speed, clock=c)
-        return {"steps": w.n_steps, "cause": w.cause, "S": w.S[-1], "clock": w.clock,
-                "speeds": w.S[:, 0]}
-
-    return jax.vmap(one)(S0, clock)
-
-
-STAGE = 5
-"""Walks run in stages of 5 steps, and only the lanes still walking go on to the next stage:
-a vmapped solve costs every lane as much as its slowest one, so dropping the (many) early
-falls saves work. All stages share one compiled function (same stage length, same chunk)."""
-
-CHUNK = 256
-"""Default cells per chunk, lowered only where memory is short (btslip_jax.sweep's rule with a
-1 MiB-per-cell bound; a walk needs far less). Above ~16 lanes the cost per lane and solver
-step is flat on CPU, and a smaller batch loses less to its slowest lane."""
-
-
-def default_chunk(n_cells):
-    """min(CHUNK, the memory rule of btslip_jax.sweep), a multiple of the device count."""
-    from btslip_jax.sweep import (
-        FALLBACK_BYTES_PER_CELL,
-        available_bytes_per_device,
-        choose_chunk_size,
-    )
-
-    devices = jax.devices()
-    bound = choose_chunk_size(n_cells, len(devices), FALLBACK_BYTES_PER_CELL,
-                              available_bytes_per_device(devices))
-    return max(len(devices), min(CHUNK - CHUNK % len(devices), bound))
+CHUNK = 4096
+"""Default cells per chunk (the checkpoint granularity). One chunk is one call of the
+engine, whose walks fill the lanes of every device from a queue: a bigger chunk loses less
+at its end, where the last long walks finish while lanes idle."""
 
 
 def model_meta(model):
@@ -98,54 +65,35 @@ def model_meta(model):
 
 
 def sweep_states(model, S0, steps=50, *, rule="settled", target_speed=None, chunk_size=None,
-                 checkpoint=None, progress=True, meta=None, stage=STAGE, band=0.05,
-                 window=10):
-    """Walk a batch of section states S0: Float[N 5] (perturbations in any direction) in
-    memory-bounded, sharded, resumable chunks (btslip_jax.sweep), in stages of `stage` steps
-    with the fallen lanes dropped between stages (chunk_size: default `default_chunk`).
-    Returns (dict of np arrays [N]: stable, steps, cause,
-    final_speed; list of the stages' sweep infos)."""
-    from pathlib import Path
+                 checkpoint=None, progress=True, meta=None, band=0.05, window=10, **engine):
+    """Walk from every row of S0: Float[N 5] (section states, perturbations in any direction)
+    with the batched engine (`btslip_jax.engine`), in resumable chunks of `chunk_size` cells
+    (default min(CHUNK, N)) sharded over all devices (`btslip_jax.sweep`).
 
+    rule, target_speed (m/s, default the model's), band, window: the stability reading;
+    engine: lanes, event_slots, refill_slots (see `engine.walk_cells`). Returns (dict of np
+    arrays [N]: stable, steps, cause, final_speed, and S: Float[N 5] the last section
+    states; the sweep's info dict, with the engine's work counters summed over the cells)."""
+    from btslip_jax.engine import batch_fn, check_states, make_params
     from btslip_jax.step import default_clock
-    from btslip_jax.walk import is_stable
 
-    S0 = np.asarray(S0, float)
-    if S0.ndim != 2 or S0.shape[1] != 5 or not np.all(np.isfinite(S0)):
-        raise ValueError(f"S0 must be a finite array of shape (N, 5), got {S0.shape}")
+    S0 = check_states(S0)
     target = model.speed if target_speed is None else float(target_speed)
+    params = make_params(model, steps=steps, rule=rule, target_speed=target, band=band,
+                         window=window, **engine)
     n = len(S0)
-    cuts = list(range(stage, steps, stage)) + [steps]
-    chunk = default_chunk(n) if chunk_size is None else int(chunk_size)
-    fns = {}  # one compiled function per stage length (normally one)
-    S, clock = S0, np.full(n, float(default_clock(model)))
-    done, cause = np.zeros(n, int), np.zeros(n, int)
-    speeds = np.zeros((n, steps + 1))
-    speeds[:, 0] = S0[:, 0]
-    lanes, start, infos = np.arange(n), 0, []
-    base = {**(meta or {}), "model": model_meta(model), "target_speed": target}
-    for i, stop in enumerate(cuts):
-        k = stop - start
-        if len(lanes) == 0:
-            break
-        fn = fns.setdefault(k, jax.jit(lambda x, k=k: walk_cells(model, x[0], x[1], k, target)))
-        ck = None if checkpoint is None else str(Path(checkpoint) / f"stage{i}")
-        out, info = sweep(fn, (S[lanes], clock[lanes]), chunk_size=chunk, checkpoint=ck,
-                          meta={**base, "stage": [start, stop]}, progress=progress,
-                          label=f"{model.name} steps {start}-{stop}, {len(lanes)} walks")
-        infos.append(info)
-        done[lanes] += out["steps"]
-        cause[lanes] = out["cause"]
-        speeds[lanes, start + 1: stop + 1] = out["speeds"][:, 1:]
-        S, clock = S.copy(), clock.copy()
-        S[lanes], clock[lanes] = out["S"], out["clock"]
-        lanes = lanes[out["steps"] == k]
-        start = stop
-    for j in range(1, steps + 1):  # a fallen walk keeps its last speed, as `walk` does
-        speeds[:, j] = np.where(done >= j, speeds[:, j], speeds[:, j - 1])
-    stable = np.asarray(jax.vmap(lambda v, d: is_stable(v, d, steps, rule, target, band,
-                                                        window))(speeds, done))
-    return {"stable": stable, "steps": done, "cause": cause, "final_speed": S[:, 0]}, infos
+    clock = np.full(n, float(default_clock(model)))
+    chunk = min(CHUNK, n) if chunk_size is None else int(chunk_size)
+    base = {**(meta or {}), "model": model_meta(model), "target_speed": target, "steps": steps,
+            "rule": rule, "band": band, "window": window, "engine": params.cfg._asdict()}
+    cells, info = sweep(batch_fn, (S0, clock), params=params, chunk_size=chunk,
+                        checkpoint=checkpoint, meta=base, progress=progress,
+                        label=f"{model.name}, {n} walks of {steps} steps")
+    info["engine"] = {"trials": int(cells.trials.sum()), "accepted": int(cells.accepted.sum()),
+                      "waits": int(cells.waits.sum()), "walking_steps": int(cells.steps.sum()),
+                      "lanes_per_device": params.cfg.lanes}
+    return {"stable": cells.stable, "steps": cells.steps, "cause": cells.cause,
+            "final_speed": cells.S[:, 0], "S": cells.S}, info
 
 
 def basin(model, phi=None, phid=None, steps=50, *, gait=None, rule="settled", chunk_size=None,
@@ -168,6 +116,7 @@ def basin(model, phi=None, phid=None, steps=50, *, gait=None, rule="settled", ch
         model, S0, steps, rule=rule, target_speed=gait.speed, chunk_size=chunk_size,
         checkpoint=checkpoint, progress=progress,
         meta={"phi": phi.tolist(), "phid": phid.tolist(), "gait_S": np.asarray(gait.S).tolist()})
+    info = [info]
     shape = P.shape
     stable = out["stable"].reshape(shape)
     cell = _step(phi) / DEG * _step(phid) / DEG
@@ -175,7 +124,8 @@ def basin(model, phi=None, phid=None, steps=50, *, gait=None, rule="settled", ch
         "model": model_meta(model), "steps": steps, "rule": rule, "gait_S": gait.S.tolist(),
         "gait_speed": gait.speed, "phi_deg": (phi / DEG).tolist(),
         "phid_deg_s": (phid / DEG).tolist(), "wall_s": time.perf_counter() - t0,
-        "sweep": [{k: v for k, v in i.items() if isinstance(v, int | float | str)} for i in info],
+        "sweep": [{k: v for k, v in i.items() if isinstance(v, int | float | str | dict)}
+                  for i in info],
         "versions": versions(),
     }
     return Basin(phi=phi, phid=phid, stable=stable, steps=out["steps"].reshape(shape),

@@ -1,7 +1,29 @@
 """The BTSLIP body: a rigid trunk on two massless spring legs (paper §2.1.1, Table 2)."""
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax.numpy as jnp
+
+
+class BodyState(NamedTuple):
+    """Mechanical state q = (x, y, phi, xd, yd, phid) of the trunk (paper §2.1.1).
+
+    CoM position x, y (m), trunk angle phi counter-clockwise from +x (rad, upright pi/2) and
+    their rates (m/s, rad/s). Each field is a scalar (or a batch of them): the simulator keeps
+    one array per component, which XLA vectorizes far better than a stacked vector.
+    """
+
+    x: jnp.ndarray
+    y: jnp.ndarray
+    phi: jnp.ndarray
+    xd: jnp.ndarray
+    yd: jnp.ndarray
+    phid: jnp.ndarray
+
+    def stack(self):
+        """Float[... 6] array of (x, y, phi, xd, yd, phid)."""
+        return jnp.stack(self, axis=-1)
 
 
 class Body(eqx.Module):
@@ -23,31 +45,29 @@ class Body(eqx.Module):
         """Leg stiffness k = k_N m g / L0, N/m."""
         return self.k_N * self.m * self.g / self.L0
 
-    def hip(self, q):
-        """Hip position (eq. 2.1) from q = (x, y, phi, xd, yd, phid): (x_h, y_h), m."""
-        return q[0] - self.r_h * jnp.cos(q[2]), q[1] - self.r_h * jnp.sin(q[2])
+    def hip(self, q: BodyState):
+        """Hip position (eq. 2.1): (x_h, y_h), m."""
+        return q.x - self.r_h * jnp.cos(q.phi), q.y - self.r_h * jnp.sin(q.phi)
 
-    def hip_velocity(self, q):
+    def hip_velocity(self, q: BodyState):
         """Hip velocity (time derivative of eq. 2.1), m/s."""
         return (
-            q[3] + self.r_h * jnp.sin(q[2]) * q[5],
-            q[4] - self.r_h * jnp.cos(q[2]) * q[5],
+            q.xd + self.r_h * jnp.sin(q.phi) * q.phid,
+            q.yd - self.r_h * jnp.cos(q.phi) * q.phid,
         )
 
-    def attack_angle(self, q):
-        """VBLA angle of attack alpha (eq. 2.14, raw vectors as MODEL.md pins), rad.
+    def attack_direction(self, q: BodyState):
+        """(cos alpha, sin alpha) of the VBLA angle of attack (eq. 2.14, raw vectors).
 
-        O = (1 - mu) (xd, yd) + mu (0, -g) is the hip->foot direction; alpha = atan2(-O_y, O_x).
+        O = (1 - mu) (xd, yd) + mu (0, -g) is the hip->foot direction of the swing leg and
+        alpha = atan2(-O_y, O_x) (docs/conventions.md); computed without trigonometry.
         """
-        ox = (1.0 - self.mu) * q[3]
-        oy = (1.0 - self.mu) * q[4] - self.mu * self.g
-        return jnp.arctan2(-oy, ox)
+        ox = (1.0 - self.mu) * q.xd
+        oy = (1.0 - self.mu) * q.yd - self.mu * self.g
+        norm = jnp.sqrt(ox * ox + oy * oy)
+        return ox / norm, -oy / norm
 
-    def energy(self, q, spring_lengths):
-        """Total mechanical energy: kinetic + gravitational + leg springs, J.
-
-        spring_lengths: Float[n] lengths of the loaded (stance) legs, m.
-        """
-        kin = 0.5 * self.m * (q[3] ** 2 + q[4] ** 2) + 0.5 * self.J * q[5] ** 2
-        springs = 0.5 * self.k * jnp.sum((self.L0 - spring_lengths) ** 2)
-        return kin + self.m * self.g * q[1] + springs
+    def attack_angle(self, q: BodyState):
+        """VBLA angle of attack alpha (eq. 2.14), rad: about 79 deg at 1 m/s."""
+        c, s = self.attack_direction(q)
+        return jnp.arctan2(s, c)

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from btslip_jax import commands
+from btslip_jax.devices import use_all_cores
 
 MODELS = ("fmch", "nmf")
 RULES = ("settled", "final", "every", "survive")  # btslip_jax.walk.RULES (checked in tests)
@@ -331,6 +332,7 @@ def resolve(run):
 def main(argv=None):
     args = build_parser().parse_args(argv)
     command = args._command
+    use_all_cores()  # sweeps split their walks over one JAX CPU device per core
     enable_compilation_cache()
     try:
         result = resolve(command.run)(args)

@@ -2,16 +2,21 @@
 
 A controller maps the kinematics of one stance leg, that leg's neural state and the time since
 its touchdown to the hip torque tau (N m) that the leg exerts on the trunk (positive raises
-phi). Neural states, where a controller has them, are per leg: Float[n_neural].
+phi). Neural states, where a controller has them, are per leg: a pytree of scalars; a
+controller without them uses `NO_STATE`, an empty array (diffrax rejects empty pytrees).
 """
 
 import math
+from typing import NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
 
 from btslip_jax.legs import Leg
 from btslip_jax.muscle import Muscle
+
+NO_STATE = jnp.zeros((0,))
+"""The neural state of a controller that has none."""
 
 
 class FMCH(eqx.Module):
@@ -23,8 +28,6 @@ class FMCH(eqx.Module):
     G: float = 0.26
     phi_h0: float = float(jnp.pi)
 
-    n_neural = 0
-
     def torque(self, lg: Leg, z, t_stance):
         return self.G * lg.F_s * (self.phi_h0 - lg.phi_h)
 
@@ -32,7 +35,10 @@ class FMCH(eqx.Module):
         return z
 
     def neural_rest(self, F_s):
-        return jnp.zeros((0,))
+        return NO_STATE
+
+    def neural_implicit(self, lg: Leg, z_star, contact, dt):
+        return z_star
 
     def gains(self):
         """The per-step control input U = (G,)."""
@@ -54,13 +60,21 @@ def _rf():
     return Muscle(phi_ref=3.291, G=0.624 / 2000.0, sign=1)
 
 
+class NMFState(NamedTuple):
+    """Neural state of one nmF leg: the delayed leg force F_d (N) and the activations."""
+
+    F_d: jnp.ndarray
+    A_RF: jnp.ndarray
+    A_HAM: jnp.ndarray
+
+
 class NMF(eqx.Module):
     """Neuromuscular FMCH: RF and HAM driven by positive leg-force feedback (eq. 2.16).
 
     Defaults are Table 3, except the HAM reference angle, read on the other side of the hip
     (2 pi - 3.246 rad; docs/model.md gives the reason and the evidence).
-    Neural state per leg z = (F_d, A_RF, A_HAM): the delayed leg force (N; the delay dP as a
-    first-order lag, MODEL.md) and the two activations (T dA/dt = Sat(STIM) - A).
+    Neural state per leg `NMFState(F_d, A_RF, A_HAM)`: the delayed leg force (N; the delay dP
+    as a first-order lag) and the two activations (T dA/dt = Sat(STIM) - A).
     With `dynamics=False` the activation is quasi-static, A = Sat(STIM0 + G F_s), no states.
     T and dP in s.
     """
@@ -71,14 +85,10 @@ class NMF(eqx.Module):
     dP: float = 0.001
     dynamics: bool = eqx.field(static=True, default=True)
 
-    @property
-    def n_neural(self):
-        return 3 if self.dynamics else 0
-
     def activations(self, lg: Leg, z):
         """(A_RF, A_HAM) of a stance leg."""
         if self.dynamics:
-            return z[1], z[2]
+            return z.A_RF, z.A_HAM
         return self.RF.stimulation(lg.F_s), self.HAM.stimulation(lg.F_s)
 
     def muscle_torque(self, lg: Leg, A_RF, A_HAM):
@@ -91,22 +101,32 @@ class NMF(eqx.Module):
         return self.muscle_torque(lg, *self.activations(lg, z))
 
     def neural_rhs(self, lg: Leg, z, contact):
+        """dz/dt: dP dF_d/dt = F_s - F_d (swing leg: F_s = 0), T dA/dt = Sat(STIM) - A."""
         if not self.dynamics:
             return z
-        F_d, A_rf, A_ham = z[0], z[1], z[2]
-        return jnp.stack(
-            [
-                (contact * lg.F_s - F_d) / self.dP,
-                (self.RF.stimulation(F_d) - A_rf) / self.T,
-                (self.HAM.stimulation(F_d) - A_ham) / self.T,
-            ]
+        return NMFState(
+            F_d=(contact * lg.F_s - z.F_d) / self.dP,
+            A_RF=(self.RF.stimulation(z.F_d) - z.A_RF) / self.T,
+            A_HAM=(self.HAM.stimulation(z.F_d) - z.A_HAM) / self.T,
         )
 
     def neural_rest(self, F_s):
         """Quasi-steady neural state for a leg force F_s (0 for a swing leg)."""
         if not self.dynamics:
-            return jnp.zeros((0,))
-        return jnp.stack([F_s, self.RF.stimulation(F_s), self.HAM.stimulation(F_s)])
+            return NO_STATE
+        return NMFState(F_d=F_s, A_RF=self.RF.stimulation(F_s), A_HAM=self.HAM.stimulation(F_s))
+
+    def neural_implicit(self, lg: Leg, z_star, contact, dt):
+        """z with z = z_star + dt neural_rhs(lg, z, contact): an implicit-Euler step of the
+        lags, solved in closed form (F_d first, then the activations it drives). The batched
+        engine integrates the stiff 1 ms lags with it."""
+        if not self.dynamics:
+            return z_star
+        F_d = (z_star.F_d + dt / self.dP * contact * lg.F_s) / (1.0 + dt / self.dP)
+        a = dt / self.T
+        return NMFState(F_d=F_d,
+                        A_RF=(z_star.A_RF + a * self.RF.stimulation(F_d)) / (1.0 + a),
+                        A_HAM=(z_star.A_HAM + a * self.HAM.stimulation(F_d)) / (1.0 + a))
 
     def gains(self):
         """The per-step control input U = (g_HAM, g_RF) = (G_HAM, G_RF) F_max, the gains of
@@ -132,8 +152,6 @@ class Preflex(eqx.Module):
     A_table: jnp.ndarray
     t_mid: float
 
-    n_neural = 0
-
     def torque(self, lg: Leg, z, t_stance):
         A_rf = jnp.interp(t_stance, self.t_table, self.A_table[:, 0])
         A_ham = jnp.interp(t_stance, self.t_table, self.A_table[:, 1])
@@ -143,7 +161,10 @@ class Preflex(eqx.Module):
         return z
 
     def neural_rest(self, F_s):
-        return jnp.zeros((0,))
+        return NO_STATE
+
+    def neural_implicit(self, lg: Leg, z_star, contact, dt):
+        return z_star
 
     def gains(self):
         return jnp.zeros((0,))

@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.controllers import Preflex
+from btslip_jax.body import BodyState
+from btslip_jax.controllers import NMFState, Preflex
 from btslip_jax.gait import find_gait
 from btslip_jax.legs import leg
 from btslip_jax.model import nmf, replace
@@ -22,8 +23,11 @@ def activation_profile(model, gait, samples=200):
     t_to = w.t_section[1] + info.t_takeoff[1]
     sel = (tr.t >= t_td) & (tr.t <= t_to) & (tr.contact[:, 1] > 0)
 
+    ctrl = model.controller
+
     def acts(q, xf, z):
-        return jnp.stack(model.controller.activations(leg(model.body, q, xf), z))
+        z = NMFState(*z) if ctrl.dynamics else None
+        return jnp.stack(ctrl.activations(leg(model.body, BodyState(*q), xf), z))
 
     A = np.asarray(jax.vmap(acts)(tr.q[sel], tr.foot[sel, 1], tr.z[sel, 1]))
     t = tr.t[sel] - t_td

@@ -1,11 +1,14 @@
 """Chunked, resumable, multi-device evaluation of a batched JAX function over many cells.
 
-``sweep(fn, inputs)`` evaluates an already-vmapped ``fn`` over the leading axis of ``inputs``
+``sweep(fn, inputs)`` evaluates an already-batched ``fn`` over the leading axis of ``inputs``
 (e.g. a flattened grid of initial conditions for a basin-of-attraction map) in fixed-size chunks:
 
 * one compilation: every chunk is padded to the same batch shape (with copies of the chunk's first
   row; the padded outputs are dropped), and the executable from ``jax.jit(fn).lower(..).compile()``
-  is reused for all chunks;
+  is reused for all chunks. With ``params`` (a pytree replicated on every device: model
+  parameters, say), fn is called as ``fn(params, batch)``; params are traced arguments, not
+  constants, so a module-level fn is compiled once for all calls with params of the same
+  structure and shapes (JAX caches the executable);
 * multi-device: each chunk's leading axis is sharded over all devices with
   ``NamedSharding(Mesh(jax.devices(), ("cells",)), PartitionSpec("cells"))``; the same code runs on
   one device. The logical chunk size (checkpoint granularity) need not be a multiple of the device
@@ -277,11 +280,23 @@ def fetch(x: jax.Array) -> np.ndarray:
     return np.asarray(multihost_utils.process_allgather(x, tiled=True))
 
 
-def lower_and_compile(fn: Callable, structs: PyTree) -> tuple[Any, Any, float]:
-    """(compiled, out_info, seconds) for ``jax.jit(fn)`` at the given input structs."""
+def lower_and_compile(fn: Callable, structs: PyTree, params: PyTree = None
+                      ) -> tuple[Any, Any, float]:
+    """(compiled, out_info, seconds) for ``jax.jit(fn)`` at the given input structs (called
+    as ``fn(params, batch)`` when params is not None; the compiled function then takes
+    params too)."""
     t0 = time.perf_counter()
-    lowered = jax.jit(fn).lower(structs)
-    compiled = lowered.compile()
+    if params is None:
+        lowered = jax.jit(fn).lower(structs)
+        compiled = lowered.compile()
+    else:
+        lowered = jax.jit(fn).lower(params, structs)
+        executable = lowered.compile()
+
+        def compiled(batch):
+            return executable(params, batch)
+
+        compiled.memory_analysis = executable.memory_analysis
     return compiled, lowered.out_info, time.perf_counter() - t0
 
 
@@ -400,6 +415,7 @@ def sweep(
     fn: Callable[[PyTree], PyTree],
     inputs: PyTree,
     *,
+    params: PyTree = None,
     chunk_size: int | None = None,
     checkpoint: str | os.PathLike | None = None,
     meta: dict | None = None,
@@ -411,6 +427,9 @@ def sweep(
     fn: batched (already vmapped) ``PyTree[Array["B ..."]] -> PyTree[Array["B ..."]]``; jitted and
         compiled once for the padded chunk shape (last chunk padded with copies of its first row).
     inputs: ``PyTree[Array["N ..."]]``.
+    params: None, or a pytree passed whole (replicated) as fn's first argument: traced, so
+        calls with other values of the same structure reuse the compiled executable. It is not
+        fingerprinted: describe it in ``meta``.
     chunk_size: cells per chunk (checkpoint granularity); None -> memory rule of the module
         docstring. The compute batch is rounded up to a multiple of the device count.
     checkpoint: directory for atomic per-chunk ``.npz`` files + ``manifest.json``; reruns with the
@@ -441,7 +460,7 @@ def sweep(
     if chunk_size is None:
         probe_batch = PROBE_CELLS_PER_DEVICE * n_dev
         structs = batch_structs(leaves, in_tree, probe_batch, sharding)
-        compiled, out_info, probe_s = lower_and_compile(fn, structs)
+        compiled, out_info, probe_s = lower_and_compile(fn, structs, params)
         bytes_per_cell = memory_bytes_per_cell(compiled, PROBE_CELLS_PER_DEVICE)
         if bytes_per_cell is None:
             bytes_per_cell = fallback_bytes_per_cell(structs, out_info, probe_batch)
@@ -479,11 +498,13 @@ def sweep(
     compile_s = 0.0
     if len(loaded) < len(bounds) and compiled is None:
         structs = batch_structs(leaves, in_tree, batch, sharding)
-        compiled, out_info, compile_s = lower_and_compile(fn, structs)
+        compiled, out_info, compile_s = lower_and_compile(fn, structs, params)
     elif compiled is not None:
         compile_s, probe_s = probe_s, 0.0  # the probe executable is the one used
     if out_info is None:  # everything resumed: only the output structure is needed
-        out_info = jax.eval_shape(fn, batch_structs(leaves, in_tree, batch, sharding))
+        structs = batch_structs(leaves, in_tree, batch, sharding)
+        out_info = (jax.eval_shape(fn, structs) if params is None else
+                    jax.eval_shape(fn, params, structs))
     out_leaves_info, out_tree = jax.tree_util.tree_flatten(out_info)
 
     parts: list[list[np.ndarray]] = []

@@ -5,7 +5,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from btslip_jax.step import forces
+from btslip_jax.dynamics import forces
 
 
 class Trajectory(NamedTuple):
@@ -14,7 +14,8 @@ class Trajectory(NamedTuple):
     t: Float[n] s; q: Float[n 6] (x, y, phi, xd, yd, phid); grf: Float[n 2 2] per leg (x, y),
     N; tau: Float[n 2] hip torque on the trunk, N m; phi_h: Float[n 2] hip angle, rad;
     power: Float[n 2] hip power phid_h tau, W; contact: Float[n 2]; foot: Float[n 2] foot x, m;
-    A: Float[n 2 k] neural states per leg (empty for FMCH); step: Int[n] step index.
+    z: Float[n 2 k] neural states per leg (the fields of the controller's neural state in
+    order, k = 0 for FMCH); step: Int[n] step index.
     """
 
     t: jnp.ndarray
@@ -29,8 +30,15 @@ class Trajectory(NamedTuple):
     step: jnp.ndarray
 
 
+def _neural_array(z, n):
+    """Float[n k]: the k fields of n samples of one leg's neural state (k = 0: none)."""
+    leaves = [a for a in jax.tree.leaves(z) if a.size]
+    return jnp.stack(leaves, -1) if leaves else jnp.zeros((n, 0))
+
+
 def sample_step(model, phases, t_offset, x_offset, k, n):
     """Sample the three phases of step k (n points each) into world-frame arrays."""
+    body = model.body
 
     def one(r):
         sol, ph = r.sol, r.ph
@@ -41,13 +49,18 @@ def sample_step(model, phases, t_offset, x_offset, k, n):
                                              sol.evaluate(t), r.y))(ts)
 
         def at(t, y):
-            legs, tau, Fx, Fy = forces(model.body, y, t, ph)
-            return tau, jnp.stack([Fx, Fy], -1), legs.phi_h, legs.phid_h * tau
+            q, z, _ = y
+            legs, tau, f = forces(body, q, z, t, ph)
+            return (jnp.stack(tau), jnp.stack([jnp.stack(fi) for fi in f]),
+                    jnp.stack([lg.phi_h for lg in legs]),
+                    jnp.stack([lg.phid_h * ti for lg, ti in zip(legs, tau, strict=True)]))
 
         tau, grf, phi_h, power = jax.vmap(at)(ts, ys)
-        nn = ys[1].shape[-1]
-        return ts, ys[0], grf, tau, phi_h, power, jnp.broadcast_to(ph.contact, (n, 2)), \
-            jnp.broadcast_to(ph.foot, (n, 2)), ys[1].reshape(n, 2, nn)
+        q, z = ys[0], ys[1]
+        z_arr = jnp.stack([_neural_array(zi, n) for zi in z], 1)
+        return (ts, q.stack(), grf, tau, phi_h, power,
+                jnp.broadcast_to(jnp.stack(ph.contact), (n, 2)),
+                jnp.broadcast_to(jnp.stack(ph.foot), (n, 2)), z_arr)
 
     parts = [one(r) for r in phases]
     cols = (jnp.concatenate(p) for p in zip(*parts, strict=True))

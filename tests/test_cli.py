@@ -12,8 +12,8 @@ import pytest
 
 from btslip_jax import cli, fmch
 from btslip_jax.body import Body
+from btslip_jax.dynamics import CAUSES, section_to_state
 from btslip_jax.perturb import rotate_trunk
-from btslip_jax.step import CAUSES, section_to_state
 from btslip_jax.walk import RULES
 
 GAIT_KEYS = {"xd", "y", "yd", "phi", "phid", "multipliers", "multiplier_moduli", "step_time",
@@ -186,8 +186,8 @@ def test_rotate_trunk_keeps_hip_and_velocity():
     np.testing.assert_allclose(S[:, 4], -phis)
     np.testing.assert_allclose(S[:, [0, 2]], np.tile(S_star[[0, 2]], (7, 1)))
     body: Body = model.body
-    hip = np.array([body.hip(section_to_state(model, s)) for s in S])
-    hip0 = body.hip(section_to_state(model, S_star))
+    hip = np.array([body.hip(section_to_state(body, s)) for s in S])
+    hip0 = body.hip(section_to_state(body, S_star))
     np.testing.assert_allclose(hip, np.tile(np.array(hip0), (7, 1)), atol=1e-12)
     np.testing.assert_allclose(rotate_trunk(model, S_star, S_star[3], S_star[4]), S_star,
                                atol=1e-15)

@@ -137,9 +137,9 @@ def test_flight_detected_at_default_tolerance():
     assert causes == ["flight"] * len(FLIGHT_STARTS), causes
 
 
-@pytest.mark.xfail(strict=True, reason="package bug: event root-finding fails "
-                   "(optimistix Newton, nonlinear_max_steps_reached) -> cause 'solver'")
 def test_no_spurious_solver_failure_at_default_tolerance():
+    """Touchdown early in the first solver step: Newton from the end of the step did not
+    converge ('solver'); the bracketed Illinois root finder (btslip_jax.roots) does."""
     for S0 in WALKING_STARTS:
         assert walk_ref(S0, 1, "fmch")["cause"] == "none"
     causes = _first_step_causes(WALKING_STARTS)

@@ -1,0 +1,161 @@
+"""The hybrid walking system of one step: vector field, event conditions, resets.
+
+Both integrators use these functions and nothing else of the physics: `step` (diffrax, one
+step at a time, differentiable) and `engine` (many walks at once, for sweeps). A step goes from
+one mid-stance section to the next (docs/conventions.md) through three phases:
+
+====== ============= ========================= =========== ===========
+phase  support       ends at                   direction   stance leg
+====== ============= ========================= =========== ===========
+0      single, leg a touchdown of leg b (VBLA) down        a
+1      double        take-off of leg a         down        (none)
+2      single, leg b section of leg b          up          b
+====== ============= ========================= =========== ===========
+
+Leg a is the stance leg at the section that starts the step; legs are relabelled at the next
+section. The continuous state is y = (q, z): q a `BodyState`, z = (z_a, z_b) the neural states
+of the two legs (pytrees of scalars, `()` for controllers without neural states).
+"""
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from btslip_jax.body import BodyState
+from btslip_jax.legs import grf, leg
+
+CAUSES = ("none", "low_com", "trunk", "flight", "timeout", "solver", "no_midstance")
+"""Failure causes by code: 0 none; 1 CoM below L0/2; 2 trunk angle outside (0.1, pi - 0.1);
+3 the only stance leg unloads in single support; 4 a phase did not reach its event in time;
+5 the solver failed; 6 the trailing leg takes off only after the hip has passed the leading
+foot, so the step has no single-support mid-stance (the section does not exist)."""
+
+TRUNK_MARGIN = 0.1  # rad: the trunk angle must stay in (0.1, pi - 0.1)
+CONTACT = ((1.0, 0.0), (1.0, 1.0), (0.0, 1.0))
+"""Contact flags (leg a, leg b) of phases 0, 1, 2."""
+PRIMARY_UP = (False, False, True)
+"""Crossing direction of each phase's ending condition (True: upward)."""
+STANCE = (0, None, 1)
+"""The only stance leg of each phase (its unloading is a failure), None in double support."""
+
+
+class Phase(NamedTuple):
+    """Arguments of the vector field in one phase: the controller with this step's gains, feet
+    x (m), contact flags (0/1) and touchdown times (s, on the step's clock) of legs a, b."""
+
+    controller: object
+    foot: tuple
+    contact: tuple
+    td: tuple
+
+
+def forces(body, q, z, t, ph: Phase):
+    """Both legs' kinematics, hip torques tau (N m) and GRFs ((Fx, Fy) per leg, N); swing
+    legs exert nothing."""
+    legs = tuple(leg(body, q, ph.foot[i]) for i in (0, 1))
+    tau = tuple(ph.contact[i] * ph.controller.torque(legs[i], z[i], t - ph.td[i])
+                for i in (0, 1))
+    f = tuple(grf(legs[i]._replace(F_s=ph.contact[i] * legs[i].F_s), tau[i]) for i in (0, 1))
+    return legs, tau, f
+
+
+def vector_field(body, y, t, ph: Phase):
+    """dy/dt = (dq, dz) (eqs. 2.3-2.5 summed over the stance legs; the controller's neural
+    dynamics), and the hip power sum |phid_h tau| (W, the integrand of eq. 3.1)."""
+    q, z = y
+    legs, tau, f = forces(body, q, z, t, ph)
+    Fx, Fy, T = f[0][0] + f[1][0], f[0][1] + f[1][1], tau[0] + tau[1]
+    s, c = jnp.sin(q.phi), jnp.cos(q.phi)
+    dq = BodyState(
+        x=q.xd,
+        y=q.yd,
+        phi=q.phid,
+        xd=Fx / body.m,
+        yd=Fy / body.m - body.g,
+        phid=(T + body.r_h * (Fx * s - Fy * c)) / body.J,
+    )
+    dz = tuple(ph.controller.neural_rhs(legs[i], z[i], ph.contact[i]) for i in (0, 1))
+    power = jnp.abs(legs[0].phid_h * tau[0]) + jnp.abs(legs[1].phid_h * tau[1])
+    return (dq, dz), power
+
+
+# Event conditions, each scaled to order one (a Newton or bracketing root finder stops on the
+# change of the condition in its own units).
+
+
+def touchdown_gap(body, q):
+    """Height of the swing foot above ground, y_h - L0 sin(alpha), in L0 (ends phase 0)."""
+    return (body.hip(q)[1] - body.L0 * body.attack_direction(q)[1]) / body.L0
+
+
+def takeoff_load(body, y, t, ph: Phase):
+    """GRF_y of the trailing leg a, in m g (ends phase 1)."""
+    q, z = y
+    return forces(body, q, z, t, ph)[2][0][1] / (body.m * body.g)
+
+
+def section_gap(body, q, ph: Phase):
+    """x_h - x_f of the new stance leg b, in L0 (ends phase 2)."""
+    return (body.hip(q)[0] - ph.foot[1]) / body.L0
+
+
+def primary(p, body, y, t, ph: Phase):
+    """The condition that ends phase p normally (crossing zero in direction PRIMARY_UP[p])."""
+    if p == 0:
+        return touchdown_gap(body, y[0])
+    if p == 1:
+        return takeoff_load(body, y, t, ph)
+    return section_gap(body, y[0], ph)
+
+
+def margins(body, q, stance_leg):
+    """Failure margins, each crossing zero downward at a failure, in order of their cause
+    codes 1, 2, 2, 3: CoM height over L0/2 (in L0), the trunk angle's distance to its limits
+    (rad), and, for a single-support phase, the stance leg's compression (in L0)."""
+    m = [q.y / body.L0 - 0.5, q.phi - TRUNK_MARGIN, jnp.pi - TRUNK_MARGIN - q.phi]
+    if stance_leg is not None:
+        m.append((body.L0 - stance_leg.l) / body.L0)
+    return jnp.stack(m)
+
+
+MARGIN_CAUSE = (1, 2, 2, 3)
+
+
+def failure_margin(body, q, ph: Phase, stance):
+    """The smallest failure margin of a phase whose only stance leg is `stance` (0, 1 or
+    None): one condition for every failure. Returns (margin, cause code of the smallest)."""
+    lg = None if stance is None else leg(body, q, ph.foot[stance])
+    m = margins(body, q, lg)
+    return jnp.min(m), jnp.asarray(MARGIN_CAUSE)[: m.shape[0]][jnp.argmin(m)]
+
+
+# Resets at the section and at touchdown.
+
+
+def section_to_state(body, S):
+    """Body state q at a section S = (xd, y, yd, phi, phid), stance foot at x = 0 (x_h = 0)."""
+    xd, y, yd, phi, phid = (S[i] for i in range(5))
+    return BodyState(body.r_h * jnp.cos(phi), y, phi, xd, yd, phid)
+
+
+def state_to_section(q):
+    """S: Float[5] = (xd, y, yd, phi, phid) of a body state."""
+    return jnp.stack([q.xd, q.y, q.yd, q.phi, q.phid])
+
+
+def start_of_step(body, ctrl, S):
+    """y = (q, z) at the section S: neural states at their quasi-steady values (stance leg a
+    at its spring force, swing leg b unloaded; docs/model.md)."""
+    q = section_to_state(body, S)
+    z = (ctrl.neural_rest(leg(body, q, 0.0).F_s), ctrl.neural_rest(jnp.zeros_like(q.y)))
+    return q, z
+
+
+def foot_placement(body, q):
+    """x of the swing foot at touchdown, x_h + L0 cos(alpha) (eq. 2.14), m."""
+    return body.hip(q)[0] + body.L0 * body.attack_direction(q)[0]
+
+
+def swing_foot_x(body, q):
+    """A placeholder x for the swing foot (any finite point: a swing leg exerts nothing)."""
+    return body.hip(q)[0] - 0.5 * body.L0
