@@ -75,7 +75,7 @@ def child(args):
     """One device count: the JAX sweep (first and warm call), then scipy on the subset."""
     import btslip_jax as bj
 
-    devices = bj.use_all_cores(args.devices)
+    devices = bj.use_all_cores(args.devices[0])
     import jax
 
     from btslip_jax.basin import basin, versions

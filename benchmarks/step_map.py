@@ -1,8 +1,10 @@
-"""Time of one step_map after compilation: single, and vmapped over 1000 section states.
+"""Time of one step_map after compilation: single, vmapped over 1000 section states, and the
+linearization (A_s, B_s by jax.jacfwd through the step) against one forward step.
 
     python benchmarks/step_map.py [--model fmch|nmf] [--rtol 1e-8]
 
-Prints and saves benchmarks/results/step_map_<model>_<host>.json.
+Prints and saves benchmarks/results/step_map_<model>_<host>.json. Times are the best of
+repeated warm calls at the model's gait.
 """
 
 import argparse
@@ -37,11 +39,13 @@ def main():
     import btslip_jax as bj
     from btslip_jax.basin import versions
     from btslip_jax.gait import find_gait
+    from btslip_jax.linearize import jacobians
 
     build = {"fmch": bj.fmch, "nmf": bj.nmf}[args.model]
     gait = find_gait(build())
     model = build(rtol=args.rtol, atol=args.rtol / 10)
     one = jax.jit(lambda S: bj.step_map(model, S))
+    U = jnp.asarray(gait.U)
     many = jax.jit(jax.vmap(lambda S: bj.step_map(model, S)))
     rng = np.random.default_rng(0)
     S = jnp.asarray(gait.S) + jnp.asarray(rng.normal(0, 1e-3, (1000, 5)))
@@ -50,9 +54,11 @@ def main():
     compile_s = time.perf_counter() - t0
     single = best_of(one, jnp.asarray(gait.S))
     batch = best_of(many, S)
+    lin = best_of(jacobians, model, jnp.asarray(gait.S), U)
     res = {"model": args.model, "rtol": args.rtol, "single_s": single,
            "vmap1000_s": batch, "vmap1000_per_step_s": batch / 1000,
            "speedup_per_step": single / (batch / 1000), "vmap_compile_s": compile_s,
+           "linearize_s": lin, "linearize_over_step": lin / single,
            "machine": versions()}
     out = Path(__file__).resolve().parent / "results"
     out.mkdir(exist_ok=True)

@@ -11,7 +11,6 @@ import numpy as np
 
 from btslip_jax.gait import find_gait
 from btslip_jax.perturb import rotate_trunk
-from btslip_jax.sweep import sweep
 
 DEG = math.pi / 180.0
 
@@ -50,12 +49,6 @@ class Basin(NamedTuple):
     meta: dict
 
 
-CHUNK = 4096
-"""Default cells per chunk (the checkpoint granularity). One chunk is one call of the
-engine, whose walks fill the lanes of every device from a queue: a bigger chunk loses less
-at its end, where the last long walks finish while lanes idle."""
-
-
 def model_meta(model):
     """JSON-able description of a model: its name, static settings and every numeric leaf."""
     leaves = jax.tree_util.tree_leaves_with_path(model)
@@ -67,31 +60,19 @@ def model_meta(model):
 def sweep_states(model, S0, steps=50, *, rule="settled", target_speed=None, chunk_size=None,
                  checkpoint=None, progress=True, meta=None, band=0.05, window=10, **engine):
     """Walk from every row of S0: Float[N 5] (section states, perturbations in any direction)
-    with the batched engine (`btslip_jax.engine`), in resumable chunks of `chunk_size` cells
-    (default min(CHUNK, N)) sharded over all devices (`btslip_jax.sweep`).
+    with the batched engine, in resumable chunks sharded over all devices
+    (`btslip_jax.engine.walk_cells`, which takes the same arguments; engine: lanes,
+    event_slots, refill_slots). Returns (dict of np arrays [N]: stable, steps, cause,
+    final_speed, and S: Float[N 5] the last section states; the sweep's info dict, with the
+    engine's work counters summed over the cells)."""
+    from btslip_jax.engine import walk_cells
 
-    rule, target_speed (m/s, default the model's), band, window: the stability reading;
-    engine: lanes, event_slots, refill_slots (see `engine.walk_cells`). Returns (dict of np
-    arrays [N]: stable, steps, cause, final_speed, and S: Float[N 5] the last section
-    states; the sweep's info dict, with the engine's work counters summed over the cells)."""
-    from btslip_jax.engine import batch_fn, check_states, make_params
-    from btslip_jax.step import default_clock
-
-    S0 = check_states(S0)
-    target = model.speed if target_speed is None else float(target_speed)
-    params = make_params(model, steps=steps, rule=rule, target_speed=target, band=band,
-                         window=window, **engine)
-    n = len(S0)
-    clock = np.full(n, float(default_clock(model)))
-    chunk = min(CHUNK, n) if chunk_size is None else int(chunk_size)
-    base = {**(meta or {}), "model": model_meta(model), "target_speed": target, "steps": steps,
-            "rule": rule, "band": band, "window": window, "engine": params.cfg._asdict()}
-    cells, info = sweep(batch_fn, (S0, clock), params=params, chunk_size=chunk,
-                        checkpoint=checkpoint, meta=base, progress=progress,
-                        label=f"{model.name}, {n} walks of {steps} steps")
+    cells, info = walk_cells(model, S0, steps=steps, rule=rule, target_speed=target_speed,
+                             band=band, window=window, chunk_size=chunk_size,
+                             checkpoint=checkpoint, progress=progress,
+                             meta={**(meta or {}), "model": model_meta(model)}, **engine)
     info["engine"] = {"trials": int(cells.trials.sum()), "accepted": int(cells.accepted.sum()),
-                      "waits": int(cells.waits.sum()), "walking_steps": int(cells.steps.sum()),
-                      "lanes_per_device": params.cfg.lanes}
+                      "waits": int(cells.waits.sum()), "walking_steps": int(cells.steps.sum())}
     return {"stable": cells.stable, "steps": cells.steps, "cause": cells.cause,
             "final_speed": cells.S[:, 0], "S": cells.S}, info
 

@@ -11,11 +11,12 @@ from typing import NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from btslip_jax.legs import Leg
 from btslip_jax.muscle import Muscle
 
-NO_STATE = jnp.zeros((0,))
+NO_STATE = np.zeros((0,))
 """The neural state of a controller that has none."""
 
 

@@ -10,6 +10,7 @@ default devices are the accelerators and this changes nothing.
 """
 
 import os
+import warnings
 
 import jax
 
@@ -27,5 +28,7 @@ def use_all_cores(n=None):
         try:
             jax.config.update("jax_num_cpu_devices", int(n))
         except RuntimeError:  # the backend is already running
-            pass
+            if jax.default_backend() == "cpu" and jax.device_count() < n:
+                warnings.warn(f"use_all_cores: JAX already runs with {jax.device_count()} CPU "
+                              f"device(s); call it before the first computation", stacklevel=2)
     return jax.device_count()

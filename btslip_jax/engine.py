@@ -60,22 +60,19 @@ loop that many times narrower (the last walks would otherwise pay for every idle
 NODES = chebyshev_points(9)
 """Where an event condition is sampled in the step that crossed it (`roots`)."""
 RULES = ("settled", "final", "every", "survive")
-_MARGIN_CAUSE = jnp.array([1, 2, 2, 3])
+_MARGIN_CAUSE = np.array([1, 2, 2, 3])
 
 
 class Config(NamedTuple):
     """Static settings of one engine compilation.
 
-    steps: steps per walk; rule: stability reading (`walk.is_stable`); window: steps of the
-    `settled` rule; lanes: walks side by side per device; event_slots, refill_slots: lanes per
-    iteration that may locate an event or start a new walk."""
+    steps: steps per walk; lanes: walks side by side per device; event_slots, refill_slots:
+    lanes per iteration that may locate an event or start a new walk."""
 
     steps: int
-    rule: str = "settled"
-    window: int = 10
-    lanes: int = 64
-    event_slots: int = 16
-    refill_slots: int = 8
+    lanes: int = 256
+    event_slots: int = 32
+    refill_slots: int = 16
 
 
 class Lane(NamedTuple):
@@ -166,7 +163,7 @@ def _failure(body, q, ph: Phase, p):
     lg = leg(body, q, jnp.where(p == 0, ph.foot[0], ph.foot[1]))
     m = margins(body, q, lg)
     m = m.at[3].set(jnp.where(p == 1, jnp.inf, m[3]))
-    return jnp.min(m), _MARGIN_CAUSE[jnp.argmin(m)]
+    return jnp.min(m), jnp.asarray(_MARGIN_CAUSE)[jnp.argmin(m)]
 
 
 def _conditions(model, method, ln: Lane) -> Lane:
@@ -234,16 +231,15 @@ def _trial(model, method, ln: Lane) -> _Trial:
     return _Trial(att, h, accepted, factor, g1, m1, cause1, fired, failed)
 
 
-def _stability(cfg: Config, ln: Lane, target, tol):
-    """The rule's verdict for a lane that has finished (see `walk.is_stable`)."""
+def _stability(cfg: Config, ln: Lane, rule, window, target, tol):
+    """The verdict of rule (an index into RULES) for a lane that has finished (see
+    `walk.is_stable`)."""
     survived = ln.n >= cfg.steps
-    if cfg.rule == "survive":
-        return survived
-    if cfg.rule == "settled":
-        return survived & (ln.run >= min(cfg.window, cfg.steps))
-    if cfg.rule == "final":
-        return survived & (jnp.abs(ln.S[0] - target) <= tol)
-    return survived & ln.inband
+    verdicts = jnp.stack([ln.run >= jnp.minimum(window, cfg.steps),  # settled
+                          jnp.abs(ln.S[0] - target) <= tol,  # final
+                          ln.inband,  # every
+                          jnp.asarray(True)])  # survive
+    return survived & verdicts[rule]
 
 
 def _at_event(model, method, ln: Lane, tr: _Trial, target, tol) -> Lane:
@@ -319,30 +315,37 @@ def _lanewise(f, *args, out_axes=1):
     return jax.vmap(f, in_axes=1, out_axes=out_axes)(*args)
 
 
-def _device_run(model, cfg: Config, S0, clock0, target, band):
-    """Walk the cells S0: Float[n 5] of one device; returns the Cells of its cells."""
-    method = rk.method_for(_proto_state(model, S0[0])[1])
+def _device_run(model, cfg: Config, S0, clock0, rule, window, target, band):
+    """Walk the cells S0: Float[n 5] of one device (rows that are not finite are skipped);
+    returns the Cells of its cells."""
+    S_safe = jnp.where(jnp.isfinite(S0), S0, S0[0])  # padding rows: never walked
+    method = rk.method_for(_proto_state(model, S_safe[0])[1])
     n_cells = S0.shape[0]
     L, K, R = cfg.lanes, min(cfg.event_slots, cfg.lanes), min(cfg.refill_slots, cfg.lanes)
     R = min(R, max(L // TAIL_SHRINK, 1))
     tol = band * target
-    proto = _proto(model, S0[0])
+    proto = _proto(model, S_safe[0])
     pack, unpack = _packer(proto)
-    pack_out, unpack_out = _packer(_result(cfg, proto, target, tol, jnp.zeros((), int)))
+
+    def result(ln, it):
+        return _result(cfg, ln, rule, window, target, tol, it)
+
+    pack_out, unpack_out = _packer(result(proto, jnp.zeros((), int)))
     pack_trial, unpack_trial = _packer(_trial(model, method, proto))
     cell_row = _row_of(proto, "cell")
 
     def fresh(cell):
         i = jnp.minimum(cell, n_cells - 1)
-        return pack(_fresh(model, method, proto, S0[i], clock0[i],
-                           jnp.where(cell < n_cells, cell, -1), target, tol))
+        real = (cell < n_cells) & jnp.all(jnp.isfinite(S0[i]))
+        return pack(_fresh(model, method, proto, S_safe[i], clock0[i],
+                           jnp.where(real, cell, -1), target, tol))
 
     def finish(lanes, out, it):
         """Write the results of finished lanes (cause set, or all steps walked); idle them."""
         def one(v):
             ln = unpack(v)
             done = (ln.cell >= 0) & ((ln.cause != 0) | (ln.n >= cfg.steps))
-            return pack_out(_result(cfg, ln, target, tol, it)), done, ln.cell
+            return pack_out(result(ln, it)), done, ln.cell
 
         res, done, cell = _lanewise(one, lanes, out_axes=(1, 0, 0))
         out = out.at[:, jnp.where(done, cell, n_cells)].set(res, mode="drop")
@@ -407,7 +410,7 @@ def _device_run(model, cfg: Config, S0, clock0, target, band):
 
     lanes = jax.vmap(fresh, out_axes=1)(jnp.arange(L))
     it = jnp.zeros((), int)
-    out = jnp.zeros((pack_out(_result(cfg, proto, target, tol, it)).shape[0], n_cells))
+    out = jnp.zeros((pack_out(result(proto, it)).shape[0], n_cells))
     out, lanes = finish(lanes, out, it)
     carry = (lanes, jnp.asarray(min(L, n_cells)), out, it)
     L_tail = max(L // TAIL_SHRINK, 1)
@@ -429,10 +432,10 @@ def _row_of(proto: Lane, field):
     return sum(int(np.prod(np.shape(a))) for a in jax.tree.leaves(before))
 
 
-def _result(cfg, ln: Lane, target, tol, it) -> Cells:
+def _result(cfg, ln: Lane, rule, window, target, tol, it) -> Cells:
     """The Cells entry of a finished lane (at loop iteration it)."""
     return Cells(steps=ln.n, cause=ln.cause, S=ln.S, clock=ln.clock,
-                 stable=_stability(cfg, ln, target, tol), trials=ln.trials,
+                 stable=_stability(cfg, ln, rule, window, target, tol), trials=ln.trials,
                  accepted=ln.accepted, waits=ln.waits, finished=it)
 
 
@@ -458,10 +461,13 @@ def _proto(model, S):
 
 
 class Params(eqx.Module):
-    """What a batch of walks shares: the model (every parameter a traced array), the speed
-    target and band of the stability rule (m/s), and the static Config."""
+    """What a batch of walks shares: the model (every parameter a traced array), the stability
+    reading (rule: index into RULES; window: steps; target speed and band, m/s), and the
+    static Config. Only the Config and the model's kind decide the compilation."""
 
     model: eqx.Module
+    rule: jnp.ndarray
+    window: jnp.ndarray
     target: jnp.ndarray
     band: jnp.ndarray
     cfg: Config = eqx.field(static=True)
@@ -485,9 +491,10 @@ def make_params(model, *, steps=50, rule="settled", target_speed=None, band=0.05
         if int(v) != v or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     target = model.speed if target_speed is None else float(target_speed)
-    cfg = Config(steps=int(steps), rule=rule, window=int(window), lanes=int(lanes),
-                 event_slots=int(event_slots), refill_slots=int(refill_slots))
-    return Params(as_arrays(model), jnp.asarray(target, float), jnp.asarray(band, float), cfg)
+    cfg = Config(steps=int(steps), lanes=int(lanes), event_slots=int(event_slots),
+                 refill_slots=int(refill_slots))
+    return Params(as_arrays(model), jnp.asarray(RULES.index(rule)), jnp.asarray(int(window)),
+                  jnp.asarray(target, float), jnp.asarray(band, float), cfg)
 
 
 def batch_fn(params: Params, batch):
@@ -500,21 +507,19 @@ def batch_fn(params: Params, batch):
     B = S0.shape[0]
     deal = np.concatenate([np.arange(i, B, d) for i in range(d)])  # device i: i, i + d, ...
     back = np.argsort(deal)
-    model, cfg = params.model, params.cfg
+    shared = (params.rule, params.window, params.target, params.band)
     if d == 1:
-        return _device_run(model, cfg, S0, clock0, params.target, params.band)
+        return _device_run(params.model, params.cfg, S0, clock0, *shared)
     mesh = Mesh(np.asarray(devices), ("cells",))
     spec = PartitionSpec("cells")
-    dyn, static = eqx.partition(model, eqx.is_array)
+    dyn, static = eqx.partition(params.model, eqx.is_array)
 
-    def local(dyn, S0, clock0, target, band):
-        return _device_run(eqx.combine(dyn, static), cfg, S0, clock0, target, band)
+    def local(dyn, S0, clock0, *shared):
+        return _device_run(eqx.combine(dyn, static), params.cfg, S0, clock0, *shared)
 
-    cells = jax.shard_map(
-        local, mesh=mesh, in_specs=(PartitionSpec(), spec, spec, PartitionSpec(),
-                                    PartitionSpec()),
-        out_specs=spec, check_vma=False)(dyn, S0[deal], clock0[deal], params.target,
-                                         params.band)
+    cells = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(), spec, spec) +
+                          (PartitionSpec(),) * len(shared), out_specs=spec,
+                          check_vma=False)(dyn, S0[deal], clock0[deal], *shared)
     return jax.tree.map(lambda a: a[back], cells)
 
 
@@ -538,22 +543,47 @@ def check_states(S0, name="S0"):
     return S0
 
 
-def walk_cells(model, S0, clock=None, **options):
-    """Walk from every row of S0: Float[N 5] (section states, SI units, rad) at once.
+CHUNK = 4096
+"""Cells per engine call of a long sweep (its checkpoint granularity). One call walks its cells
+from one queue per device: a bigger chunk loses less at its end, where the last long walks
+finish while lanes idle."""
+
+
+def chunk_for(n):
+    """Cells per call for a sweep of n cells: a power of two from 256 up to CHUNK, so that a
+    few compiled shapes serve every sweep (the rows beyond n are padding, never walked)."""
+    return min(CHUNK, 1 << max(8, int(n - 1).bit_length()))
+
+
+def walk_cells(model, S0, clock=None, *, chunk_size=None, checkpoint=None, progress=False,
+               meta=None, **options):
+    """Walk from every row of S0: Float[N 5] (section states, SI units, rad).
 
     clock: Float[N] preflex clocks (s; default the model's). options: steps (50), rule
     ("settled"), target_speed (m/s, default the model's), band (0.05), window (10): the
     stability reading (`walk.is_stable`); lanes (LANES), event_slots (lanes / 8),
-    refill_slots (lanes / 16): the engine's widths per device (module docstring). Returns
-    Cells of numpy arrays. One compilation serves every model of the same kind and every N of
-    the same padded size.
-    For chunked, resumable sweeps with progress use `basin.sweep_states`.
+    refill_slots (lanes / 16): the engine's widths per device (module docstring).
+    chunk_size (default `chunk_for(N)`), checkpoint, progress, meta: as `btslip_jax.sweep`
+    (a checkpointed sweep stopped and started again resumes; meta describes the model for the
+    checkpoint, and the engine's settings are added to it).
+    Returns (Cells of numpy arrays [N], the sweep's info dict). Compiled once per model kind,
+    engine Config and chunk size.
     """
     from btslip_jax.sweep import sweep
 
     S0 = check_states(S0)
-    clock = np.full(len(S0), float(default_clock(model))) if clock is None else \
+    n = len(S0)
+    clock = np.full(n, float(default_clock(model))) if clock is None else \
         np.asarray(clock, float)
-    out, _ = sweep(batch_fn, (S0, clock), params=make_params(model, **options),
-                   chunk_size=len(S0), progress=False)
-    return out
+    params = make_params(model, **options)
+    chunk = chunk_for(n) if chunk_size is None else int(chunk_size)
+    pad = (-n) % chunk
+    S_in = np.concatenate([S0, np.full((pad, 5), np.nan)])  # padding rows: skipped
+    clock_in = np.concatenate([clock, np.zeros(pad)])
+    meta = {**(meta or {}), "engine": params.cfg._asdict(),
+            "reading": {k: v for k, v in options.items() if k in ("rule", "band", "window")},
+            "target_speed": float(params.target), "cells": n}
+    out, info = sweep(batch_fn, (S_in, clock_in), params=params, chunk_size=chunk,
+                      checkpoint=checkpoint, meta=meta, progress=progress,
+                      label=f"{model.name}, {n} walks of {params.cfg.steps} steps")
+    return Cells(*(a[:n] for a in out)), info

@@ -3,6 +3,8 @@
 Only the CE of each muscle-tendon unit is modelled (no tendon): the CE length is the MTU length.
 """
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -24,7 +26,7 @@ class Muscle(eqx.Module):
     v_max_rel: float = -12.0  # maximum shortening velocity, l_opt/s (negative: shortening)
     STIM0: float = 0.01  # stimulation bias, dimensionless
     w: float = 0.2  # width of the force-length bell, dimensionless
-    c: float = float(jnp.log(0.05))  # force-length constant, dimensionless
+    c: float = math.log(0.05)  # force-length constant, dimensionless
     N: float = 1.5  # eccentric force enhancement, dimensionless
     kappa: float = 5.0  # curvature constant, dimensionless
     rho: float = 0.5  # pennation factor, dimensionless

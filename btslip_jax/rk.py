@@ -62,7 +62,8 @@ def _square(tab):
 def _weights(interpolation, k, s):
     """theta -> Float[s] weights of diffrax's interpolation (evaluated on unit stage data)."""
     def dense(theta):
-        return interpolation(t0=0.0, t1=1.0, y0=jnp.zeros(s), y1=None, k=k).evaluate(theta)
+        kk = jax.tree.map(jnp.asarray, k)
+        return interpolation(t0=0.0, t1=1.0, y0=jnp.zeros(s), y1=None, k=kk).evaluate(theta)
 
     return dense
 
@@ -72,7 +73,7 @@ def _tsit5():
     s = len(tab.b_sol)
     return Method(_square(tab), None, 0.0, np.asarray(tab.b_sol), np.asarray(tab.b_error),
                   np.concatenate([[0.0], tab.c]), True,
-                  _weights(dfx.Tsit5.interpolation_cls, jnp.eye(s), s))
+                  _weights(dfx.Tsit5.interpolation_cls, np.eye(s), s))
 
 
 def _kencarp5():
@@ -81,7 +82,7 @@ def _kencarp5():
     a_I = _square(i)
     return Method(_square(e), a_I, float(i.a_diagonal[1]), np.asarray(e.b_sol),
                   np.asarray(e.b_error), np.concatenate([[0.0], e.c]), False,
-                  _weights(dfx.KenCarp5.interpolation_cls, (jnp.eye(s), jnp.zeros((s, s))), s))
+                  _weights(dfx.KenCarp5.interpolation_cls, (np.eye(s), np.zeros((s, s))), s))
 
 
 TSIT5 = _tsit5()

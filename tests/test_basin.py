@@ -1,9 +1,4 @@
-"""Basins (issue 5): cells equal one-by-one walks, resume from checkpoints, 2 devices equal 1."""
-
-import json
-import os
-import subprocess
-import sys
+"""Basins: cells equal one-by-one walks, resume from checkpoints (2 devices: test_engine)."""
 
 import numpy as np
 import pytest
@@ -63,35 +58,3 @@ def test_resume_identical_and_mismatch_refused(coarse):
 def test_states_overload_validates():
     with pytest.raises(ValueError, match="S0"):
         sweep_states(MODEL, np.zeros((3, 4)))
-
-
-SCRIPT = """
-import json, sys, numpy as np, jax
-import btslip_jax as bj
-from btslip_jax.basin import sweep_states
-S0 = np.array(json.loads(sys.argv[1]))
-out, info = sweep_states(bj.fmch(rtol=1e-6, atol=1e-8), S0, 20, rule="survive", progress=False,
-                         chunk_size=8)
-print(json.dumps({"devices": len(jax.devices()), "steps": out["steps"].tolist(),
-                  "speed": out["final_speed"].tolist()}))
-"""
-
-
-def test_two_devices_equal_one():
-    rng = np.random.default_rng(1)
-    S0 = np.tile(S_STAR, (12, 1))
-    S0[:, 3] += np.radians(rng.uniform(-20, 20, 12))
-    S0[:, 4] += np.radians(rng.uniform(-100, 100, 12))
-    runs = []
-    for n in (1, 2):
-        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
-               "JAX_PLATFORMS": "cpu"}
-        r = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(S0.tolist())], env=env,
-                           capture_output=True, text=True, timeout=600, check=True)
-        runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
-    assert [r["devices"] for r in runs] == [1, 2]
-    assert runs[0]["steps"] == runs[1]["steps"]
-    # the per-device batch is 4 lanes instead of 8: ulp-level differences, amplified by the
-    # adaptive solver (rtol 1e-6), stay at the solver tolerance
-    np.testing.assert_allclose(runs[0]["speed"], runs[1]["speed"], rtol=1e-5)
-    assert len(set(runs[0]["steps"])) > 1  # some walks fall, some go on

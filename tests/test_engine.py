@@ -1,0 +1,160 @@
+"""The batched engine (btslip_jax.engine) against one-by-one walks, across lane and device
+counts, and its solver failures on the paper grid."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import btslip_jax as bj
+from btslip_jax.basin import GRIDS, paper_grid
+from btslip_jax.dynamics import CAUSES
+from btslip_jax.engine import walk_cells
+from btslip_jax.perturb import rotate_trunk
+from btslip_jax.walk import RULES, is_stable, walk_jit
+
+S_FMCH = np.array([1.0, 1.0905786, 0.0, np.pi / 2, 0.0183976])  # find_gait(fmch()).S
+MODEL = bj.fmch(rtol=1e-6, atol=1e-8)
+PHYSICAL = {CAUSES.index(c) for c in ("low_com", "trunk", "flight", "no_midstance")}
+
+
+def grid_starts(model, S_star, grid):
+    phi, phid = grid
+    P, PD = np.meshgrid(phi, phid, indexing="ij")
+    return np.array([np.asarray(rotate_trunk(model, S_star, a, b))
+                     for a, b in zip(P.ravel(), PD.ravel(), strict=True)])
+
+
+def random_starts(n, seed, S_star=S_FMCH, spread=(0.15, 0.02, 0.1, 0.35, 1.5)):
+    """Starts perturbed in all five section components around S_star (SI units, rad)."""
+    rng = np.random.default_rng(seed)
+    return S_star + rng.uniform(-1, 1, (n, 5)) * np.asarray(spread)
+
+
+@pytest.fixture(scope="module")
+def coarse_cells():
+    S0 = grid_starts(MODEL, S_FMCH, GRIDS["coarse"]())
+    return S0, walk_cells(MODEL, S0, target_speed=1.0)[0]
+
+
+def compare_with_walks(model, S0, cells, idx, target, rtol):
+    """Every cell in idx: the engine's verdict, steps and cause equal the one-by-one walk's,
+    and the final speed agrees to the solver tolerance (the two integrators take different
+    steps, at the same tolerance)."""
+    for c in idx:
+        w = walk_jit(model, jnp.asarray(S0[c]), 50, target_speed=target)
+        assert (int(w.n_steps), int(w.cause), bool(w.stable)) == \
+            (int(cells.steps[c]), int(cells.cause[c]), bool(cells.stable[c])), c
+        np.testing.assert_allclose(cells.S[c][0], float(w.final_speed), rtol=rtol)
+
+
+@pytest.mark.slow
+def test_engine_equals_walks_200_random_cells():
+    S0 = random_starts(200, seed=3)
+    cells = walk_cells(MODEL, S0, target_speed=1.0)[0]
+    compare_with_walks(MODEL, S0, cells, range(200), 1.0, 1e-4)
+
+
+def test_engine_equals_walks_nmf(nmf_gait):
+    model = bj.nmf(rtol=1e-6, atol=1e-8)
+    S0 = grid_starts(model, nmf_gait.S, (np.radians([70.0, 85.0, 95.0, 110.0]),
+                                          np.radians([-100.0, 0.0, 80.0])))
+    cells = walk_cells(model, S0, target_speed=nmf_gait.speed)[0]
+    compare_with_walks(model, S0, cells, range(len(S0)), nmf_gait.speed, 1e-4)
+
+
+def assert_same_walks(a, b):
+    """Identical verdicts, steps and causes; the states agree to a tenth of the solver's
+    tolerance (rtol 1e-6, atol 1e-8): XLA's arithmetic differs in the last bits between batch
+    widths, and an adaptive step taken differently carries that on (seen: 2e-11)."""
+    for key in ("steps", "cause", "stable"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, key)), np.asarray(getattr(b, key)))
+    np.testing.assert_allclose(np.asarray(a.S), np.asarray(b.S), rtol=1e-7, atol=1e-9)
+
+
+def test_result_independent_of_lanes_and_slots(coarse_cells):
+    """Few lanes and one event slot (lanes wait for slots, refill one by one): the same walks,
+    as every lane's walk depends on its own start state only. (The cells of `basin` equal
+    one-by-one walks: tests/test_basin.py.)"""
+    S0, cells = coarse_cells
+    narrow = walk_cells(MODEL, S0, target_speed=1.0, lanes=8, event_slots=1, refill_slots=1)[0]
+    assert narrow.waits.sum() > 0
+    assert_same_walks(cells, narrow)
+
+
+def test_rules_equal_walk(coarse_cells):
+    """Every stability reading: the engine's verdict is walk's rule on walk's speeds."""
+    S0, cells = coarse_cells
+    idx = np.concatenate([np.flatnonzero(cells.steps == 50)[:8], [0]])
+    walks = [walk_jit(MODEL, jnp.asarray(S0[c]), 50, target_speed=1.0) for c in idx]
+    verdicts = set()
+    for rule in RULES:
+        other = walk_cells(MODEL, S0[idx], target_speed=1.0, rule=rule)[0]
+        for w, v in zip(walks, other.stable, strict=True):
+            assert bool(is_stable(w.S[:, 0], w.n_steps, 50, rule, 1.0)) == bool(v), rule
+            verdicts.add((rule, bool(v)))
+    assert len(verdicts) > len(RULES)  # not one verdict for every cell
+
+
+def test_no_solver_failures_paper_grid_and_random_starts():
+    """Every failure has a physical cause, none 'solver' or 'timeout': the paper grid at
+    rtol 1e-6 and 1e-8, and 3000 starts perturbed in all five components."""
+    for rtol in (1e-6, 1e-8):
+        model = bj.fmch(rtol=rtol, atol=rtol / 100)
+        cells = walk_cells(model, grid_starts(model, S_FMCH, paper_grid()), target_speed=1.0)[0]
+        failed = cells.cause != 0
+        assert set(cells.cause[failed].tolist()) <= PHYSICAL, np.bincount(cells.cause)
+        assert np.all(cells.steps[failed] < 50)
+    cells = walk_cells(MODEL, random_starts(3000, seed=1), target_speed=1.0)[0]
+    failed = cells.cause != 0
+    assert failed.sum() > 100 and (~failed).sum() > 100
+    assert set(cells.cause[failed].tolist()) <= PHYSICAL, np.bincount(cells.cause)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="S0"):
+        walk_cells(MODEL, np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="S0"):
+        walk_cells(MODEL, np.full((2, 5), np.nan))
+    with pytest.raises(ValueError, match="rule"):
+        walk_cells(MODEL, S_FMCH[None], rule="sometimes")
+    with pytest.raises(ValueError, match="lanes"):
+        walk_cells(MODEL, S_FMCH[None], lanes=0)
+
+
+SCRIPT = """
+import json, sys, numpy as np
+import btslip_jax as bj
+bj.use_all_cores(int(sys.argv[2]))
+from btslip_jax.engine import walk_cells
+S0 = np.array(json.loads(sys.argv[1]))
+c = walk_cells(bj.fmch(rtol=1e-6, atol=1e-8), S0, target_speed=1.0, lanes=16)[0]
+import jax
+print(json.dumps({"devices": jax.device_count(), "steps": c.steps.tolist(),
+                  "cause": c.cause.tolist(), "stable": c.stable.tolist(),
+                  "S": c.S.tolist()}))
+"""
+
+
+class Cells:
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def test_two_devices_equal_one():
+    S0 = random_starts(40, seed=2)
+    runs = []
+    for n in (1, 2):
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        r = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(S0.tolist()), str(n)],
+                           env=env, capture_output=True, text=True, timeout=600, check=True)
+        runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    assert [r["devices"] for r in runs] == [1, 2]
+    one, two = (Cells(**{k: np.asarray(r[k]) for k in ("steps", "cause", "stable", "S")})
+                for r in runs)
+    assert_same_walks(one, two)
+    assert len(set(runs[0]["steps"])) > 1
