@@ -65,7 +65,7 @@ def scipy_rate(S0, ctrl, rtol, atol, processes=1):
     if processes == 1:
         res = [_scipy_one(j) for j in jobs]
     else:
-        with multiprocessing.get_context("fork").Pool(processes) as pool:
+        with multiprocessing.get_context("spawn").Pool(processes) as pool:
             res = pool.map(_scipy_one, jobs, chunksize=1)
     dt = time.perf_counter() - t0
     return sum(n for n, _ in res) / dt, res
@@ -79,6 +79,7 @@ def child(args):
     import jax
 
     from btslip_jax.basin import basin, versions
+    from btslip_jax.engine import LANES
 
     gait = json.loads(args.gait)
 
@@ -110,7 +111,7 @@ def child(args):
         "stable_cells": int(b.stable.sum()), "area_deg2_s": b.area,
         "solver_steps_per_walking_step": eng["trials"] / steps,
         "event_waits": eng["waits"],
-        "lanes_per_device": eng["lanes_per_device"],
+        "lanes_per_device": LANES,
         "scipy_1_process": {"cells": len(pick), "walking_steps_per_s": rate,
                             "method": SCIPY_METHOD[args.model],
                             "agree": int(sum(agree)),

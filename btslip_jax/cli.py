@@ -332,7 +332,7 @@ def resolve(run):
 def main(argv=None):
     args = build_parser().parse_args(argv)
     command = args._command
-    use_all_cores()  # sweeps split their walks over one JAX CPU device per core
+    use_all_cores(warn=False)  # sweeps split their walks over one CPU device per core
     enable_compilation_cache()
     try:
         result = resolve(command.run)(args)

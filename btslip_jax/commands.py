@@ -48,7 +48,8 @@ def add_basin_args(p):
     p.add_argument("--rule", choices=("settled", "final", "every", "survive"),
                    default="settled", help="stability reading (default settled)")
     p.add_argument("--rtol", type=float, default=1e-6, help="solver rtol (default 1e-6)")
-    p.add_argument("--chunk", type=int, default=None, help="cells per chunk (default: memory)")
+    p.add_argument("--chunk", type=int, default=None,
+                   help="cells per engine call and checkpoint (default: a power of two, <= 4096)")
     p.add_argument("--out", default=None, metavar="FILE",
                    help="save FILE.npz, FILE.json, FILE.png and checkpoint to FILE.ckpt/")
 

@@ -15,12 +15,12 @@ import warnings
 import jax
 
 
-def use_all_cores(n=None):
+def use_all_cores(n=None, *, warn=True):
     """Expose n (default: the cores this process may use) CPU devices to JAX.
 
     An explicit ``--xla_force_host_platform_device_count`` in XLA_FLAGS wins. Returns the number
-    of devices JAX will use; once the backend has started it changes nothing and returns the
-    current count.
+    of devices JAX will use; once the backend has started it changes nothing, warns (unless
+    warn is false) and returns the current count.
     """
     if n is None:
         n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
@@ -28,7 +28,7 @@ def use_all_cores(n=None):
         try:
             jax.config.update("jax_num_cpu_devices", int(n))
         except RuntimeError:  # the backend is already running
-            if jax.default_backend() == "cpu" and jax.device_count() < n:
+            if warn and jax.default_backend() == "cpu" and jax.device_count() < n:
                 warnings.warn(f"use_all_cores: JAX already runs with {jax.device_count()} CPU "
                               f"device(s); call it before the first computation", stacklevel=2)
     return jax.device_count()
