@@ -577,13 +577,10 @@ def walk_cells(model, S0, clock=None, *, chunk_size=None, checkpoint=None, progr
         np.asarray(clock, float)
     params = make_params(model, **options)
     chunk = chunk_for(n) if chunk_size is None else int(chunk_size)
-    pad = (-n) % chunk
-    S_in = np.concatenate([S0, np.full((pad, 5), np.nan)])  # padding rows: skipped
-    clock_in = np.concatenate([clock, np.zeros(pad)])
     meta = {**(meta or {}), "engine": params.cfg._asdict(),
             "reading": {k: v for k, v in options.items() if k in ("rule", "band", "window")},
             "target_speed": float(params.target), "cells": n}
-    out, info = sweep(batch_fn, (S_in, clock_in), params=params, chunk_size=chunk,
+    out, info = sweep(batch_fn, (S0, clock), params=params, pad_value=np.nan, chunk_size=chunk,
                       checkpoint=checkpoint, meta=meta, progress=progress,
                       label=f"{model.name}, {n} walks of {params.cfg.steps} steps")
-    return Cells(*(a[:n] for a in out)), info
+    return Cells(*out), info

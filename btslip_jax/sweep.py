@@ -102,12 +102,14 @@ def chunk_bounds(n_cells: int, chunk_size: int) -> list[tuple[int, int]]:
     return [(s, min(s + chunk_size, n_cells)) for s in range(0, n_cells, chunk_size)]
 
 
-def pad_rows(x: np.ndarray, size: int) -> np.ndarray:
-    """Pad ``x: (b, ...)`` to ``(size, ...)`` with copies of its first row."""
+def pad_rows(x: np.ndarray, size: int, value=None) -> np.ndarray:
+    """Pad ``x: (b, ...)`` to ``(size, ...)`` with copies of its first row, or with `value`."""
     b = x.shape[0]
     if b == size:
         return x
-    return np.concatenate([x, np.repeat(x[:1], size - b, axis=0)], axis=0)
+    fill = np.repeat(x[:1], size - b, axis=0) if value is None else \
+        np.full((size - b, *x.shape[1:]), value, x.dtype)
+    return np.concatenate([x, fill], axis=0)
 
 
 def canonical_meta(meta: dict | None) -> dict:
@@ -308,10 +310,12 @@ def run_chunk(
     stop: int,
     batch: int,
     sharding: NamedSharding,
+    pad_value=None,
 ) -> list[np.ndarray]:
     """Outputs (host leaves, ``(stop - start, ...)``) of ``compiled`` on rows start:stop."""
     xs = [
-        put(pad_rows(x[start:stop].astype(jax.dtypes.canonicalize_dtype(x.dtype)), batch), sharding)
+        put(pad_rows(x[start:stop].astype(jax.dtypes.canonicalize_dtype(x.dtype)), batch,
+                     pad_value), sharding)
         for x in leaves
     ]
     out = compiled(jax.tree_util.tree_unflatten(in_tree, xs))
@@ -416,6 +420,7 @@ def sweep(
     inputs: PyTree,
     *,
     params: PyTree = None,
+    pad_value=None,
     chunk_size: int | None = None,
     checkpoint: str | os.PathLike | None = None,
     meta: dict | None = None,
@@ -430,6 +435,8 @@ def sweep(
     params: None, or a pytree passed whole (replicated) as fn's first argument: traced, so
         calls with other values of the same structure reuse the compiled executable. It is not
         fingerprinted: describe it in ``meta``.
+    pad_value: None (padding rows of the last chunk are copies of its first row) or the value
+        that fills them (e.g. NaN, for a fn that skips such rows).
     chunk_size: cells per chunk (checkpoint granularity); None -> memory rule of the module
         docstring. The compute batch is rounded up to a multiple of the device count.
     checkpoint: directory for atomic per-chunk ``.npz`` files + ``manifest.json``; reruns with the
@@ -516,7 +523,7 @@ def sweep(
             done += stop - start
             continue
         t0 = time.perf_counter()
-        host = run_chunk(compiled, leaves, in_tree, start, stop, batch, sharding)
+        host = run_chunk(compiled, leaves, in_tree, start, stop, batch, sharding, pad_value)
         run_s += time.perf_counter() - t0
         if writer:
             save_chunk(directory, i, host)
