@@ -40,7 +40,7 @@ def grid(name):
     """(phi, phid) in rad, rad/s."""
     if name == "anchor":
         return np.arange(60, 121, 2.0) * DEG, np.arange(-200, 151, 10.0) * DEG
-    from btslip_jax.basin import GRIDS
+    from btslip_jax.analysis.basin import GRIDS
 
     return GRIDS[name]()
 
@@ -78,8 +78,8 @@ def child(args):
     devices = bj.use_all_cores(args.devices[0])
     import jax
 
-    from btslip_jax.basin import basin, versions
-    from btslip_jax.engine import LANES
+    from btslip_jax.analysis.basin import basin, versions
+    from btslip_jax.simulation.engine import LANES
 
     gait = json.loads(args.gait)
 
@@ -97,7 +97,7 @@ def child(args):
     eng = b.meta["sweep"][0]["engine"]
     pick = np.asarray(json.loads(args.pick))
     P, PD = np.meshgrid(phi, phid, indexing="ij")
-    from btslip_jax.perturb import rotate_trunk
+    from btslip_jax.analysis.perturb import rotate_trunk
 
     S0 = np.array([np.asarray(rotate_trunk(model, Gait.S, P.flat[i], PD.flat[i])) for i in pick])
     rate, res = scipy_rate(S0, args.model, args.rtol, args.rtol / 100)
@@ -144,8 +144,8 @@ def main():
     cores = len(os.sched_getaffinity(0))
     devices = args.devices or sorted({1, cores})
     import btslip_jax as bj  # noqa: F401  (the parent computes the gaits only)
-    from btslip_jax.gait import find_gait
-    from btslip_jax.perturb import rotate_trunk
+    from btslip_jax.analysis.gait import find_gait
+    from btslip_jax.analysis.perturb import rotate_trunk
 
     phi, phid = grid(args.grid)
     n = len(phi) * len(phid)

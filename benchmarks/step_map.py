@@ -37,9 +37,9 @@ def main():
     import jax.numpy as jnp
 
     import btslip_jax as bj
-    from btslip_jax.basin import versions
-    from btslip_jax.gait import find_gait
-    from btslip_jax.linearize import jacobians
+    from btslip_jax.analysis.basin import versions
+    from btslip_jax.analysis.gait import find_gait
+    from btslip_jax.analysis.linearize import jacobians
 
     build = {"fmch": bj.fmch, "nmf": bj.nmf}[args.model]
     gait = find_gait(build())

@@ -11,12 +11,12 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-from btslip_jax.body import Body  # noqa: E402
-from btslip_jax.controllers import FMCH, NMF, Preflex  # noqa: E402
-from btslip_jax.devices import use_all_cores  # noqa: E402
-from btslip_jax.model import Model, fmch, nmf, replace  # noqa: E402
-from btslip_jax.muscle import Muscle  # noqa: E402
-from btslip_jax.step import CAUSES, StepInfo, step_map  # noqa: E402
+from btslip_jax.mechanics.body import Body  # noqa: E402
+from btslip_jax.mechanics.controllers import FMCH, NMF, Preflex  # noqa: E402
+from btslip_jax.mechanics.model import Model, fmch, nmf, replace  # noqa: E402
+from btslip_jax.mechanics.muscle import Muscle  # noqa: E402
+from btslip_jax.simulation.devices import use_all_cores  # noqa: E402
+from btslip_jax.simulation.step import CAUSES, StepInfo, step_map  # noqa: E402
 
 __all__ = ["Body", "FMCH", "NMF", "Preflex", "Model", "Muscle", "CAUSES", "StepInfo", "fmch",
            "nmf", "replace", "step_map", "use_all_cores"]

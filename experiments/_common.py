@@ -13,7 +13,7 @@ def run(experiments, description):
     ap.add_argument("--preset", choices=("quick", "paper"), default="paper")
     ap.add_argument("--out", default=None, help="output dir (default experiments/results/PRESET)")
     args = ap.parse_args()
-    from btslip_jax.reproduce import reproduce
+    from btslip_jax.app.reproduce import reproduce
 
     out = Path(args.out or HERE / "results" / args.preset)
     path, timings = reproduce(out, args.preset, only=experiments)

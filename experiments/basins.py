@@ -3,7 +3,7 @@ experiments/basin_results.md (areas and ratios next to the paper's)."""
 
 from _common import HERE, run
 
-from btslip_jax.results import load_raw
+from btslip_jax.app.results import load_raw
 
 
 def table(out):

@@ -1,6 +1,7 @@
 """Fig. 9: the virtual pivot point of FMCH, nmF and adaptive nmF at their steady gaits.
 
-Finds each gait, fits the VPP of one stride (btslip_jax.vpp), prints point / height / spread,
+Finds each gait, fits the VPP of one stride (btslip_jax.analysis.pivot), prints point / height /
+spread,
 saves experiments/results/vpp.json and experiments/results/fig9_vpp.png.
 Run: python experiments/fig9_vpp.py (a few minutes on 2 CPU cores, most of it compilation).
 """
@@ -12,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 import btslip_jax as bj
-from btslip_jax.adaptive import with_lqr
-from btslip_jax.gait import find_gait
-from btslip_jax.vpp import plot_vpp, vpp
+from btslip_jax.analysis.adaptive import with_lqr
+from btslip_jax.analysis.gait import find_gait
+from btslip_jax.analysis.pivot import plot_vpp, vpp
 
 RESULTS = Path(__file__).resolve().parent / "results"
 NMF_S0 = [1.0237, 1.0901, 0.001, 1.5716, 0.0303]

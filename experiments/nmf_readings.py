@@ -38,12 +38,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import btslip_jax as bj
-from btslip_jax.body import Body
-from btslip_jax.controllers import NMF
-from btslip_jax.gait import describe_gait, initial_guess
-from btslip_jax.muscle import Muscle
-from btslip_jax.step import CAUSES, section_to_state, step_map
-from btslip_jax.walk import walk_jit
+from btslip_jax.analysis.gait import describe_gait, initial_guess
+from btslip_jax.mechanics.body import Body
+from btslip_jax.mechanics.controllers import NMF
+from btslip_jax.mechanics.muscle import Muscle
+from btslip_jax.simulation.step import CAUSES, section_to_state, step_map
+from btslip_jax.simulation.walk import walk_jit
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEG = math.pi / 180.0

@@ -3,8 +3,8 @@ writes experiments/push_results.md (per-model figures next to the paper's claims
 
 from _common import HERE, run
 
-from btslip_jax.report import claims
-from btslip_jax.results import load_raw
+from btslip_jax.app.report import claims
+from btslip_jax.app.results import load_raw
 
 
 def table(out):

@@ -1,9 +1,10 @@
 """Gradient-based tuning of the nmF reflex gains (issue 7): what it buys, and at what cost.
 
-(a) Robustness: maximize the smooth basin surrogate (btslip_jax.tune, "robustness", pushes:
+(a) Robustness: maximize the smooth basin surrogate (btslip_jax.analysis.tune, "robustness", pushes:
     all 336 cells of the coarse grid, 12 steps) over the common scale of U = (g_HAM, g_RF)
     ("G_scale"; their ratio sets nmF's speed, and along it the surrogate misleads: see the
-    tune docstring) and measure the real basin (btslip_jax.basin.basin, 50 steps, "settled",
+    tune docstring) and measure the real basin (btslip_jax.analysis.basin.basin, 50 steps,
+    "settled",
     the paper's 61 x 62 grid, as in the basin issue) before and after: the area factor.
     --dynamics-basin also measures the nmF with activation dynamics at the same gains.
 (b) Energy: minimize the hip energy per stride (eq. 3.1) with the stability penalty
@@ -58,7 +59,7 @@ def main(argv=None):
     if a.quick:
         a.robust_steps, a.energy_steps = 2, 3
 
-    from btslip_jax.cli import enable_compilation_cache
+    from btslip_jax.app.cli import enable_compilation_cache
 
     enable_compilation_cache()
     import equinox as eqx
@@ -67,11 +68,11 @@ def main(argv=None):
     import scipy.optimize as so
 
     import btslip_jax as bj
-    from btslip_jax import tune as T
-    from btslip_jax.basin import GRIDS, basin
-    from btslip_jax.basin import versions as stack_versions
-    from btslip_jax.gait import find_gait
-    from btslip_jax.step import step_map
+    from btslip_jax.analysis import tune as T
+    from btslip_jax.analysis.basin import GRIDS, basin
+    from btslip_jax.analysis.basin import versions as stack_versions
+    from btslip_jax.analysis.gait import find_gait
+    from btslip_jax.simulation.step import step_map
 
     t_all = time.perf_counter()
     model = bj.nmf(dynamics=False, stim_smooth=1e-3)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import btslip_jax as bj
-from btslip_jax.gait import find_gait
+from btslip_jax.analysis.gait import find_gait
 
 NMF_S0 = np.array([1.0237, 1.0901, 0.0010, 1.5716, 0.0303])  # seed near the nmF gait
 

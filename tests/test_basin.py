@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 import btslip_jax as bj
-from btslip_jax.basin import GRIDS, basin, sweep_states
-from btslip_jax.perturb import rotate_trunk
-from btslip_jax.walk import walk_jit
+from btslip_jax.analysis.basin import GRIDS, basin, sweep_states
+from btslip_jax.analysis.perturb import rotate_trunk
+from btslip_jax.simulation.walk import walk_jit
 
 # the FMCH gait at 1 m/s (find_gait(bj.fmch()); checked in test_gait.py)
 S_STAR = np.array([1.0, 1.0905786, 0.0, np.pi / 2, 0.0183976])

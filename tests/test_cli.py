@@ -10,11 +10,12 @@ import jax
 import numpy as np
 import pytest
 
-from btslip_jax import cli, fmch
-from btslip_jax.body import Body
-from btslip_jax.dynamics import CAUSES, section_to_state
-from btslip_jax.perturb import rotate_trunk
-from btslip_jax.walk import RULES
+from btslip_jax import fmch
+from btslip_jax.analysis.perturb import rotate_trunk
+from btslip_jax.app import cli
+from btslip_jax.mechanics.body import Body
+from btslip_jax.simulation.dynamics import CAUSES, section_to_state
+from btslip_jax.simulation.walk import RULES
 
 GAIT_KEYS = {"xd", "y", "yd", "phi", "phid", "multipliers", "multiplier_moduli", "step_time",
              "step_length", "duty_factor", "com_excursion", "speed", "residual"}
@@ -27,10 +28,11 @@ WALK_ARGS = ["--phi", "85", "--phid", "-20", "--steps", "10"]
 REFERENCE = """
 import json, math, sys
 import numpy as np
-from btslip_jax import cli, fmch
-from btslip_jax.gait import find_gait
-from btslip_jax.perturb import rotate_trunk
-from btslip_jax.walk import walk_jit
+from btslip_jax import fmch
+from btslip_jax.app import cli
+from btslip_jax.analysis.gait import find_gait
+from btslip_jax.analysis.perturb import rotate_trunk
+from btslip_jax.simulation.walk import walk_jit
 cli.enable_compilation_cache()
 model = fmch()
 g = find_gait(model, 1.0)
@@ -59,7 +61,7 @@ def env(tmp_path_factory):
 
 
 def start(env, *argv):
-    return subprocess.Popen([sys.executable, "-m", "btslip_jax.cli", *argv], env=env,
+    return subprocess.Popen([sys.executable, "-m", "btslip_jax.app.cli", *argv], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -20,7 +20,7 @@ from conftest import traced
 from reference import walk_ref
 
 import btslip_jax as bj
-from btslip_jax.walk import walk_jit
+from btslip_jax.simulation.walk import walk_jit
 
 S0 = (1.0, 1.0905, 0.0, math.pi / 2, 0.015)
 N_STEPS = 10

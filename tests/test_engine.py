@@ -1,5 +1,5 @@
-"""The batched engine (btslip_jax.engine) against one-by-one walks, across lane and device
-counts, and its solver failures on the paper grid."""
+"""The batched engine (btslip_jax.simulation.engine) against one-by-one walks, across lane
+and device counts, and its solver failures on the paper grid."""
 
 import json
 import os
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 import btslip_jax as bj
-from btslip_jax.basin import GRIDS, paper_grid
-from btslip_jax.dynamics import CAUSES
-from btslip_jax.engine import walk_cells
-from btslip_jax.perturb import rotate_trunk
-from btslip_jax.walk import RULES, is_stable, walk_jit
+from btslip_jax.analysis.basin import GRIDS, paper_grid
+from btslip_jax.analysis.perturb import rotate_trunk
+from btslip_jax.simulation.dynamics import CAUSES
+from btslip_jax.simulation.engine import walk_cells
+from btslip_jax.simulation.walk import RULES, is_stable, walk_jit
 
 S_FMCH = np.array([1.0, 1.0905786, 0.0, np.pi / 2, 0.0183976])  # find_gait(fmch()).S
 MODEL = bj.fmch(rtol=1e-6, atol=1e-8)
@@ -130,7 +130,7 @@ SCRIPT = """
 import json, sys, numpy as np
 import btslip_jax as bj
 bj.use_all_cores(int(sys.argv[2]))
-from btslip_jax.engine import walk_cells
+from btslip_jax.simulation.engine import walk_cells
 S0 = np.array(json.loads(sys.argv[1]))
 c = walk_cells(bj.fmch(rtol=1e-6, atol=1e-8), S0, target_speed=1.0, lanes=16)[0]
 import jax

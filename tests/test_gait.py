@@ -19,8 +19,8 @@ from conftest import traced
 from reference import walk_ref
 
 import btslip_jax as bj
-from btslip_jax.gait import find_gait
-from btslip_jax.walk import walk_jit
+from btslip_jax.analysis.gait import find_gait
+from btslip_jax.simulation.walk import walk_jit
 
 H_MULTIPLIERS = 1e-5
 H_JACOBIAN = 1e-6

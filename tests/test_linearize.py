@@ -4,9 +4,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.adaptive import with_lqr
-from btslip_jax.linearize import linearize
-from btslip_jax.step import step_map
+from btslip_jax.analysis.adaptive import with_lqr
+from btslip_jax.analysis.linearize import linearize
+from btslip_jax.simulation.step import step_map
 
 
 def _fd(f, x, h):

@@ -1,4 +1,4 @@
-"""Tests for btslip_jax.lqr against scipy.linalg.solve_discrete_are."""
+"""Tests for btslip_jax.analysis.lqr against scipy.linalg.solve_discrete_are."""
 
 import jax
 
@@ -11,7 +11,7 @@ import scipy.linalg as sla  # noqa: E402
 from hypothesis import HealthCheck, assume, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from btslip_jax.lqr import dlqr, dlqr_checked  # noqa: E402
+from btslip_jax.analysis.lqr import dlqr, dlqr_checked  # noqa: E402
 
 RTOL = 1e-8
 

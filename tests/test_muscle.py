@@ -9,8 +9,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from btslip_jax.controllers import HAM_PHI_REF, NMF
-from btslip_jax.muscle import Muscle
+from btslip_jax.mechanics.controllers import HAM_PHI_REF, NMF
+from btslip_jax.mechanics.muscle import Muscle
 
 M = Muscle(phi_ref=3.291, G=0.624 / 2000.0)
 
@@ -62,7 +62,7 @@ def test_stimulation_saturates():
 
 def test_activation_dynamics_rest_is_fixed_point():
     c = NMF()
-    from btslip_jax.legs import Leg
+    from btslip_jax.mechanics.legs import Leg
 
     lg = Leg(*(jnp.asarray(v) for v in (0.0, 0.95, 0.95, 2000.0, np.pi / 2, np.pi, 0.0)))
     z = c.neural_rest(lg.F_s)

@@ -3,8 +3,8 @@
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.preflex import preflex
-from btslip_jax.walk import walk_jit
+from btslip_jax.analysis.preflex import preflex
+from btslip_jax.simulation.walk import walk_jit
 
 
 def test_nmf_gait_stable_upright(nmf_model, nmf_gait):

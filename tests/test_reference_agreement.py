@@ -15,7 +15,7 @@ from conftest import traced
 from reference import walk_ref
 
 import btslip_jax as bj
-from btslip_jax.walk import walk_jit
+from btslip_jax.simulation.walk import walk_jit
 
 TOL = 1e-6  # absolute, every section-state component, step time and step length
 N_STEPS = 10
@@ -139,7 +139,7 @@ def test_flight_detected_at_default_tolerance():
 
 def test_no_spurious_solver_failure_at_default_tolerance():
     """Touchdown early in the first solver step: Newton from the end of the step did not
-    converge ('solver'); the bracketed Illinois root finder (btslip_jax.roots) does."""
+    converge ('solver'); the bracketed Illinois root finder (btslip_jax.simulation.roots) does."""
     for S0 in WALKING_STARTS:
         assert walk_ref(S0, 1, "fmch")["cause"] == "none"
     causes = _first_step_causes(WALKING_STARTS)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from btslip_jax.report import FIGURES, claims, report
-from btslip_jax.results import load_raw, save_raw
+from btslip_jax.app.report import FIGURES, claims, report
+from btslip_jax.app.results import load_raw, save_raw
 
 pytest.importorskip("matplotlib")
 

@@ -1,4 +1,4 @@
-"""The engine's Runge-Kutta steps (btslip_jax.rk): Tsit5 equals diffrax's step, the dense
+"""The engine's Runge-Kutta steps (btslip_jax.simulation.rk): Tsit5 equals diffrax's step, the dense
 output is exact at both ends, and the IMEX step converges on a stiff lag."""
 
 import diffrax as dfx
@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax import rk
+from btslip_jax.simulation import rk
 
 
 def f(t, y):

@@ -1,4 +1,4 @@
-"""Event location (btslip_jax.roots) against scipy's brentq, and its implicit derivative
+"""Event location (btslip_jax.simulation.roots) against scipy's brentq, and its implicit derivative
 against finite differences."""
 
 import math
@@ -9,7 +9,7 @@ import numpy as np
 import optimistix as optx
 from scipy.optimize import brentq
 
-from btslip_jax.roots import (
+from btslip_jax.simulation.roots import (
     Illinois,
     bracketed_root,
     chebyshev_points,

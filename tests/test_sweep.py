@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from btslip_jax.sweep import choose_chunk_size, chunk_bounds, pad_rows, sweep
+from btslip_jax.simulation.sweep import choose_chunk_size, chunk_bounds, pad_rows, sweep
 
 REPO = Path(__file__).resolve().parents[1]
 N_STEPS = 300
@@ -155,7 +155,7 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent(
     import numpy as np
     sys.path.insert(0, sys.argv[1])
     from tests.test_sweep import FN, make_inputs, N_STEPS
-    from btslip_jax.sweep import sweep
+    from btslip_jax.simulation.sweep import sweep
 
     assert jax.device_count() == 2, jax.devices()
     inputs = make_inputs(230)

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import btslip_jax as bj
-from btslip_jax.gait import find_gait
-from btslip_jax.walk import is_stable, walk
+from btslip_jax.analysis.gait import find_gait
+from btslip_jax.simulation.walk import is_stable, walk
 
 NAN, INF = float("nan"), float("inf")
 

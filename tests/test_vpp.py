@@ -1,5 +1,5 @@
-"""The virtual pivot point (btslip_jax.vpp): the least-squares line intersection, the trunk frame
-and the centre of pressure on synthetic data, and the VPP of the FMCH gait.
+"""The virtual pivot point (btslip_jax.analysis.pivot): the least-squares line intersection,
+the trunk frame and the centre of pressure on synthetic data, and the VPP of the FMCH gait.
 
 FMCH at 1 m/s (G = 0.26 m/rad, the VPP geometry of a pivot r = 0.35 m above the hip, i.e.
 0.25 m above the CoM) measured with vpp(fmch(), gait, 60): point (0.0000, 0.2532) m in the trunk
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import btslip_jax as bj
-from btslip_jax.vpp import force_lines, intersect, to_trunk_frame, vpp
+from btslip_jax.analysis.pivot import force_lines, intersect, to_trunk_frame, vpp
 
 # find_gait(fmch(), 1.0) (Newton residual < 1e-12); hard-coded so that this file does not spend
 # its time budget on the gait search (test_gait.py tests find_gait itself).

@@ -17,8 +17,8 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.report import report
-from btslip_jax.results import save_raw
+from btslip_jax.app.report import report
+from btslip_jax.app.results import save_raw
 
 DEG = math.pi / 180.0
 VERSION = "0.1.0"
@@ -56,28 +56,28 @@ class Context:
 
     @functools.cached_property
     def fmch_gait(self):
-        from btslip_jax.gait import find_gait
+        from btslip_jax.analysis.gait import find_gait
 
         log("finding the FMCH gait at 1 m/s")
         return find_gait(self.fmch, 1.0)
 
     @functools.cached_property
     def nmf_gait(self):
-        from btslip_jax.gait import find_gait
+        from btslip_jax.analysis.gait import find_gait
 
         log("finding the nmF gait")
         return find_gait(self.nmf)
 
     @functools.cache  # noqa: B019 - one Context per run
     def adaptive(self, q=1.0, r=1.0):
-        from btslip_jax.adaptive import with_lqr
+        from btslip_jax.analysis.adaptive import with_lqr
 
         log(f"designing the LQR (Q = {q:g} I, R = {r:g} I)")
         return with_lqr(self.nmf, self.nmf_gait, q * np.eye(5), r * np.eye(2))[0]
 
     @functools.cached_property
     def preflex(self):
-        from btslip_jax.preflex import preflex
+        from btslip_jax.analysis.preflex import preflex
 
         log("recording the nmF activations for preflex")
         return preflex(self.nmf, self.nmf_gait)
@@ -97,7 +97,7 @@ def stride_profile(model, gait, samples):
     """One stride from a touchdown to the next of the same leg: Fig. 4's series."""
     import jax
 
-    from btslip_jax.walk import walk_jit
+    from btslip_jax.simulation.walk import walk_jit
 
     w = walk_jit(model, jnp.asarray(gait.S), 3, dense=samples, rule="survive")
     tr = jax.tree.map(np.asarray, w.trajectory)
@@ -159,7 +159,7 @@ def push_dict(r, strides_before):
 
 
 def exp_push(ctx, cfg):
-    from btslip_jax.push import push
+    from btslip_jax.analysis.push import push
 
     out = {}
     for name in ("fmch", "nmf", "adaptive", "preflex"):
@@ -173,7 +173,7 @@ QR_CASES = {"Q100": (100.0, 1.0), "QR1": (1.0, 1.0), "R100": (1.0, 100.0)}
 
 
 def exp_qr(ctx, cfg):
-    from btslip_jax.push import push
+    from btslip_jax.analysis.push import push
 
     out = {}
     for name, (q, r) in QR_CASES.items():
@@ -185,8 +185,8 @@ def exp_qr(ctx, cfg):
 
 
 def exp_basin(ctx, cfg):
-    from btslip_jax.basin import GRIDS, basin
-    from btslip_jax.model import replace
+    from btslip_jax.analysis.basin import GRIDS, basin
+    from btslip_jax.mechanics.model import replace
 
     phi, phid = GRIDS[cfg["grid"]]()
     out = {}
@@ -201,7 +201,7 @@ def exp_basin(ctx, cfg):
 
 
 def exp_vpp(ctx, cfg):
-    from btslip_jax.vpp import vpp
+    from btslip_jax.analysis.pivot import vpp
 
     out = {}
     for name in ("fmch", "nmf", "adaptive"):

@@ -5,7 +5,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from btslip_jax.dynamics import forces
+from btslip_jax.simulation.dynamics import forces
 
 
 class Trajectory(NamedTuple):

@@ -4,10 +4,10 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.gait import find_gait
-from btslip_jax.linearize import linearize
-from btslip_jax.lqr import dlqr_checked
-from btslip_jax.model import nmf, replace
+from btslip_jax.analysis.gait import find_gait
+from btslip_jax.analysis.linearize import linearize
+from btslip_jax.analysis.lqr import dlqr_checked
+from btslip_jax.mechanics.model import nmf, replace
 
 GAIN_RANGE = (0.1, 3.0)
 """Admissible gains as multiples of U*: each gain is clipped to [0.1 U*, 3 U*] (positive, so

@@ -21,8 +21,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from btslip_jax.body import BodyState
-from btslip_jax.legs import grf, leg
+from btslip_jax.mechanics.body import BodyState
+from btslip_jax.mechanics.legs import grf, leg
 
 CAUSES = ("none", "low_com", "trunk", "flight", "timeout", "solver", "no_midstance")
 """Failure causes by code: 0 none; 1 CoM below L0/2; 2 trunk angle outside (0.1, pi - 0.1);

@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.gait import find_gait
-from btslip_jax.perturb import rotate_trunk
+from btslip_jax.analysis.gait import find_gait
+from btslip_jax.analysis.perturb import rotate_trunk
 
 DEG = math.pi / 180.0
 
@@ -61,11 +61,11 @@ def sweep_states(model, S0, steps=50, *, rule="settled", target_speed=None, chun
                  checkpoint=None, progress=True, meta=None, band=0.05, window=10, **engine):
     """Walk from every row of S0: Float[N 5] (section states, perturbations in any direction)
     with the batched engine, in resumable chunks sharded over all devices
-    (`btslip_jax.engine.walk_cells`, which takes the same arguments; engine: lanes,
+    (`btslip_jax.simulation.engine.walk_cells`, which takes the same arguments; engine: lanes,
     event_slots, refill_slots). Returns (dict of np arrays [N]: stable, steps, cause,
     final_speed, and S: Float[N 5] the last section states; the sweep's info dict, with the
     engine's work counters summed over the cells)."""
-    from btslip_jax.engine import walk_cells
+    from btslip_jax.simulation.engine import walk_cells
 
     cells, info = walk_cells(model, S0, steps=steps, rule=rule, target_speed=target_speed,
                              band=band, window=window, chunk_size=chunk_size,

@@ -1,8 +1,8 @@
 """One walking step as a chain of three event-terminated diffrax solves (differentiable).
 
-The phases, their events and resets are those of `btslip_jax.dynamics`. Every phase is a
+The phases, their events and resets are those of `btslip_jax.simulation.dynamics`. Every phase is a
 solve with real-valued event conditions and a bracketed root finder
-(`btslip_jax.roots.Illinois`, differentiable through optimistix's implicit adjoint),
+(`btslip_jax.simulation.roots.Illinois`, differentiable through optimistix's implicit adjoint),
 so event times and everything after them are differentiable by `jax.jacfwd` (and by
 `jax.grad` with `adjoint="reverse"`). Failures end a phase through their own event; a failed
 lane runs every later phase with zero length, so it costs nothing under vmap.
@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from btslip_jax.dynamics import (
+from btslip_jax.simulation.dynamics import (
     CAUSES,
     CONTACT,
     PRIMARY_UP,
@@ -32,7 +32,7 @@ from btslip_jax.dynamics import (
     touchdown_gap,
     vector_field,
 )
-from btslip_jax.roots import Illinois
+from btslip_jax.simulation.roots import Illinois
 
 __all__ = ["CAUSES", "StepInfo", "step", "step_map", "check_section_state", "default_clock"]
 

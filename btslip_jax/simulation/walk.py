@@ -6,8 +6,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from btslip_jax.step import StepInfo, check_section_state, default_clock, step
-from btslip_jax.trajectory import Trajectory, sample_step
+from btslip_jax.simulation.step import StepInfo, check_section_state, default_clock, step
+from btslip_jax.simulation.trajectory import Trajectory, sample_step
 
 RULES = ("settled", "final", "every", "survive")
 

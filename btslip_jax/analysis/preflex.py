@@ -4,12 +4,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.body import BodyState
-from btslip_jax.controllers import NMFState, Preflex
-from btslip_jax.gait import find_gait
-from btslip_jax.legs import leg
-from btslip_jax.model import nmf, replace
-from btslip_jax.walk import walk_jit
+from btslip_jax.analysis.gait import find_gait
+from btslip_jax.mechanics.body import BodyState
+from btslip_jax.mechanics.controllers import NMFState, Preflex
+from btslip_jax.mechanics.legs import leg
+from btslip_jax.mechanics.model import nmf, replace
+from btslip_jax.simulation.walk import walk_jit
 
 
 def activation_profile(model, gait, samples=200):

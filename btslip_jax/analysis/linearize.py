@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.step import step_map
+from btslip_jax.simulation.step import step_map
 
 
 class Linearization(NamedTuple):

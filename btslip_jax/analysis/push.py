@@ -12,9 +12,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.gait import find_gait
-from btslip_jax.step import CAUSES
-from btslip_jax.walk import walk_jit
+from btslip_jax.analysis.gait import find_gait
+from btslip_jax.simulation.step import CAUSES
+from btslip_jax.simulation.walk import walk_jit
 
 DEG = math.pi / 180.0
 

@@ -21,11 +21,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
-from btslip_jax import commands
-from btslip_jax.devices import use_all_cores
+from btslip_jax.app import commands
+from btslip_jax.simulation.devices import use_all_cores
 
 MODELS = ("fmch", "nmf")
-RULES = ("settled", "final", "every", "survive")  # btslip_jax.walk.RULES (checked in tests)
+RULES = ("settled", "final", "every", "survive")  # simulation.walk.RULES (checked in tests)
 DEG = math.pi / 180.0
 
 
@@ -149,7 +149,7 @@ def gait_dict(gait):
 
 
 def find_model_gait(args):
-    from btslip_jax.gait import find_gait
+    from btslip_jax.analysis.gait import find_gait
 
     model = make_model(args)
     progress(f"finding gait ({args.model}, {args.speed} m/s; compiling takes up to a minute)...")
@@ -185,9 +185,9 @@ def cmd_walk(args):
     """Walk from the gait with the trunk rotated about the hip to --phi and rate --phid."""
     import numpy as np
 
-    from btslip_jax.perturb import rotate_trunk
-    from btslip_jax.step import CAUSES
-    from btslip_jax.walk import walk_jit
+    from btslip_jax.analysis.perturb import rotate_trunk
+    from btslip_jax.simulation.step import CAUSES
+    from btslip_jax.simulation.walk import walk_jit
 
     model, gait = find_model_gait(args)
     phi = float(gait.S[3]) if args.phi is None else args.phi * DEG
@@ -212,7 +212,7 @@ WALK_UNITS = {"phi": "deg", "phid": "deg/s", "final_speed": "m/s"}
 
 
 def add_tune_args(p):
-    """`btslip tune` (run: btslip_jax.tune:cmd_tune)."""
+    """`btslip tune` (run: btslip_jax.analysis.tune:cmd_tune)."""
     p.add_argument("--model", choices=("nmf",), default="nmf", help="hip controller (nmf)")
     p.add_argument("--objective", choices=("stability", "robustness", "energy"),
                    default="stability", help="objective to tune for (default stability)")
@@ -239,15 +239,15 @@ COMMANDS = [
     Command("walk", "walk from the gait with a rotated trunk; stable or the cause of the fall",
             add_walk_args, cmd_walk, WALK_UNITS),
     Command("push", "push recovery from the steady gait (Fig. 5): per-stride figures",
-            commands.add_push_args, "btslip_jax.commands:cmd_push", commands.PUSH_UNITS),
+            commands.add_push_args, "btslip_jax.app.commands:cmd_push", commands.PUSH_UNITS),
     Command("basin", "basin of attraction over (phi, phid) (Fig. 8), resumable with --out",
-            commands.add_basin_args, "btslip_jax.commands:cmd_basin", commands.BASIN_UNITS),
+            commands.add_basin_args, "btslip_jax.app.commands:cmd_basin", commands.BASIN_UNITS),
     Command("reproduce", "run every experiment of the paper and write DIR/report.md",
-            commands.add_reproduce_args, "btslip_jax.commands:cmd_reproduce"),
+            commands.add_reproduce_args, "btslip_jax.app.commands:cmd_reproduce"),
     Command("report", "rebuild DIR/report.md and its figures from DIR/raw, no simulation",
-            commands.add_report_args, "btslip_jax.commands:cmd_report"),
+            commands.add_report_args, "btslip_jax.app.commands:cmd_report"),
     Command("tune", "tune the nmF reflex gains by gradient (optax) for an objective",
-            add_tune_args, "btslip_jax.tune:cmd_tune"),
+            add_tune_args, "btslip_jax.analysis.tune:cmd_tune"),
 ]
 
 

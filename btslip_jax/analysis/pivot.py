@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from btslip_jax.walk import walk_jit
+from btslip_jax.simulation.walk import walk_jit
 
 FIG9_PATH = "experiments/results/fig9_vpp.png"
 

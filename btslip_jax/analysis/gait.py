@@ -7,9 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.controllers import FMCH
-from btslip_jax.step import CAUSES, step_map
-from btslip_jax.walk import walk_jit
+from btslip_jax.mechanics.controllers import FMCH
+from btslip_jax.simulation.step import CAUSES, step_map
+from btslip_jax.simulation.walk import walk_jit
 
 
 class Gait(NamedTuple):

@@ -88,12 +88,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.basin import paper_grid
-from btslip_jax.controllers import NMF
-from btslip_jax.model import replace
-from btslip_jax.perturb import rotate_trunk
-from btslip_jax.step import CAUSES, step_map
-from btslip_jax.walk import walk
+from btslip_jax.analysis.basin import paper_grid
+from btslip_jax.analysis.perturb import rotate_trunk
+from btslip_jax.mechanics.controllers import NMF
+from btslip_jax.mechanics.model import replace
+from btslip_jax.simulation.step import CAUSES, step_map
+from btslip_jax.simulation.walk import walk
 
 NMF_SEED = (1.0237, 1.0901, 0.001, 1.5716, 0.0303)
 """A mid-stance state near the nmF gait (Newton converges from it for nmF and quasi-static
@@ -391,7 +391,7 @@ def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, s
             float(ctrl.HAM.stim_smooth) > 0 and float(ctrl.RF.stim_smooth) > 0):
         warnings.warn(f"{objective}: the multipliers' gradient is inaccurate (5-10 %) with the "
                       "paper's clipped Sat; build the model with stim_smooth > 0, e.g. "
-                      "nmf(stim_smooth=1e-3) (btslip_jax.tune docstring)", stacklevel=2)
+                      "nmf(stim_smooth=1e-3) (btslip_jax.analysis.tune docstring)", stacklevel=2)
     if model.adjoint != "forward":
         model = replace(model, adjoint="forward")
     theta0 = to_theta(params, natural_values(model, params))
@@ -536,10 +536,10 @@ def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *
 
 
 def cmd_tune(args):
-    """`btslip tune`: tune the nmF reflex gains for an objective (btslip_jax.cli)."""
+    """`btslip tune`: tune the nmF reflex gains for an objective (btslip_jax.app.cli)."""
     import optax
 
-    from btslip_jax.model import nmf
+    from btslip_jax.mechanics.model import nmf
 
     if args.model != "nmf":
         raise ValueError("tune supports --model nmf only")

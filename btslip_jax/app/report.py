@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from btslip_jax import figures
-from btslip_jax.results import load_raw
+from btslip_jax.app import figures
+from btslip_jax.app.results import load_raw
 
 FIGURES = {
     "fig4_gait.png": "Fig. 4: one stride of FMCH and nmF at their gaits",
@@ -168,7 +168,7 @@ def make_figures(out, raw):
         figures.fig8_basin(b, out / "fig8_basin.png")
         made.append("fig8_basin.png")
     if v:
-        from btslip_jax.vpp import VPP, plot_vpp
+        from btslip_jax.analysis.pivot import VPP, plot_vpp
 
         plot_vpp({n: VPP(**d) for n, d in v.items()}, out / "fig9_vpp.png")
         made.append("fig9_vpp.png")

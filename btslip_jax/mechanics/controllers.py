@@ -13,8 +13,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.legs import Leg
-from btslip_jax.muscle import Muscle
+from btslip_jax.mechanics.legs import Leg
+from btslip_jax.mechanics.muscle import Muscle
 
 NO_STATE = np.zeros((0,))
 """The neural state of a controller that has none."""

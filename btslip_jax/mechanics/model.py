@@ -4,8 +4,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.body import Body
-from btslip_jax.controllers import FMCH, NMF, Preflex
+from btslip_jax.mechanics.body import Body
+from btslip_jax.mechanics.controllers import FMCH, NMF, Preflex
 
 
 class Model(eqx.Module):

@@ -18,8 +18,8 @@ def add_push_args(p):
 
 def cmd_push(args):
     """Push recovery from the steady gait (paper Fig. 5): per-stride figures."""
-    from btslip_jax.push import push
-    from btslip_jax.reproduce import Context
+    from btslip_jax.analysis.push import push
+    from btslip_jax.app.reproduce import Context
 
     if not 2 <= args.stride < args.strides:
         raise ValueError(f"--stride must be in [2, --strides), got {args.stride}")
@@ -58,10 +58,10 @@ def cmd_basin(args):
     """Basin of attraction over (phi, phid), paper Fig. 8; resumable with --out."""
     from pathlib import Path
 
-    from btslip_jax import figures
-    from btslip_jax.basin import GRIDS, basin, save_basin
-    from btslip_jax.model import replace
-    from btslip_jax.reproduce import Context
+    from btslip_jax.analysis.basin import GRIDS, basin, save_basin
+    from btslip_jax.app import figures
+    from btslip_jax.app.reproduce import Context
+    from btslip_jax.mechanics.model import replace
 
     if args.steps < 11 and args.rule == "settled":
         raise ValueError("--steps must be >= 11 for the settled rule")
@@ -98,7 +98,7 @@ def add_reproduce_args(p):
 
 def cmd_reproduce(args):
     """Run every experiment of the paper and write DIR/report.md with all figures."""
-    from btslip_jax.reproduce import reproduce
+    from btslip_jax.app.reproduce import reproduce
 
     t0 = time.perf_counter()
     path, timings = reproduce(args.out, args.preset)
@@ -114,7 +114,7 @@ def cmd_report(args):
     """Rebuild DIR/report.md and its figures from DIR/raw without simulating."""
     from pathlib import Path
 
-    from btslip_jax.report import report
+    from btslip_jax.app.report import report
 
     if not (Path(args.dir) / "raw").is_dir():
         raise ValueError(f"DIR {args.dir!r} has no raw/ results: run `btslip reproduce` first")

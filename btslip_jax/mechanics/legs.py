@@ -4,7 +4,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from btslip_jax.body import Body, BodyState
+from btslip_jax.mechanics.body import Body, BodyState
 
 
 class Leg(NamedTuple):

@@ -1,6 +1,6 @@
 """Figures of the paper (Figs. 4-8) from raw experiment results (dicts of numpy arrays).
 
-Each function takes the raw results of one experiment (btslip_jax.reproduce) and a PNG path.
+Each function takes the raw results of one experiment (btslip_jax.app.reproduce) and a PNG path.
 matplotlib is imported inside the functions (Agg backend), so the library runs without it.
 """
 

@@ -19,8 +19,8 @@ path). The design, and why:
 * **One array per scalar.** The state is a pytree of scalars per lane (`BodyState`, the
   controllers' neural states); XLA keeps one contiguous array per component.
 * **Every core.** The cells are split over all local devices (`jax.shard_map`); each device
-  runs its own loop, with no collective inside it. On CPU, `btslip_jax.devices.use_all_cores`
-  (called by the CLI and the benchmarks) makes one device per core.
+  runs its own loop, with no collective inside it. On CPU, `devices.use_all_cores` (called by
+  the CLI and the benchmarks) makes one device per core.
 * **The stiff neural lags implicitly.** nmF's 1 ms lags are integrated by an IMEX method
   (`rk`), so the mechanics set the step size.
 
@@ -37,8 +37,9 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from jax.sharding import Mesh, PartitionSpec
 
-from btslip_jax import rk
-from btslip_jax.dynamics import (
+from btslip_jax.mechanics.legs import leg
+from btslip_jax.simulation import rk
+from btslip_jax.simulation.dynamics import (
     Phase,
     foot_placement,
     margins,
@@ -50,9 +51,8 @@ from btslip_jax.dynamics import (
     touchdown_gap,
     vector_field,
 )
-from btslip_jax.legs import leg
-from btslip_jax.roots import chebyshev_points, interpolant_root
-from btslip_jax.step import default_clock
+from btslip_jax.simulation.roots import chebyshev_points, interpolant_root
+from btslip_jax.simulation.step import default_clock
 
 TAIL_SHRINK = 8
 """Once the queue is empty and at most lanes / TAIL_SHRINK walks are left, they are moved to a
@@ -563,13 +563,13 @@ def walk_cells(model, S0, clock=None, *, chunk_size=None, checkpoint=None, progr
     ("settled"), target_speed (m/s, default the model's), band (0.05), window (10): the
     stability reading (`walk.is_stable`); lanes (LANES), event_slots (lanes / 8),
     refill_slots (lanes / 16): the engine's widths per device (module docstring).
-    chunk_size (default `chunk_for(N)`), checkpoint, progress, meta: as `btslip_jax.sweep`
-    (a checkpointed sweep stopped and started again resumes; meta describes the model for the
+    chunk_size (default `chunk_for(N)`), checkpoint, progress, meta: as `simulation.sweep` (a
+    checkpointed sweep stopped and started again resumes; meta describes the model for the
     checkpoint, and the engine's settings are added to it).
     Returns (Cells of numpy arrays [N], the sweep's info dict). Compiled once per model kind,
     engine Config and chunk size.
     """
-    from btslip_jax.sweep import sweep
+    from btslip_jax.simulation.sweep import sweep
 
     S0 = check_states(S0)
     n = len(S0)

@@ -1,0 +1,1 @@
+"""The application: the btslip command line, the paper's reproduction, its report and figures."""
