@@ -6,6 +6,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -60,13 +61,31 @@ def test_stimulation_saturates():
     np.testing.assert_allclose(float(M.stimulation(800.0)), 0.01 + 0.624 / 2000 * 800)
 
 
-def test_activation_dynamics_rest_is_fixed_point():
-    c = NMF()
+@pytest.mark.parametrize("lags", [1, 3])
+def test_activation_dynamics_rest_is_fixed_point(lags):
+    c = NMF(lags=lags)
     from btslip_jax.mechanics.legs import Leg
 
     lg = Leg(*(jnp.asarray(v) for v in (0.0, 0.95, 0.95, 2000.0, np.pi / 2, np.pi, 0.0)))
     z = c.neural_rest(lg.F_s)
-    np.testing.assert_allclose(np.asarray(c.neural_rhs(lg, z, 1.0)), 0.0, atol=1e-9)
+    assert len(z.F_d) == lags
+    for leaf in jax.tree.leaves(c.neural_rhs(lg, z, 1.0)):
+        np.testing.assert_allclose(np.asarray(leaf), 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("lags", [1, 3])
+def test_neural_implicit_solves_the_stage_equation(lags):
+    """z = z* + dt f(z): the closed-form implicit stage of the engine's IMEX step."""
+    from btslip_jax.mechanics.legs import Leg
+
+    c = NMF(lags=lags)
+    lg = Leg(*(jnp.asarray(v) for v in (0.0, 0.95, 0.95, 1500.0, np.pi / 2, np.pi, 0.0)))
+    z_star = c.neural_rest(jnp.asarray(400.0))
+    for dt in (1e-4, 2e-3, 3e-2):
+        z = c.neural_implicit(lg, z_star, 1.0, dt)
+        rhs = jax.tree.map(lambda a, b, dt=dt: a + dt * b, z_star, c.neural_rhs(lg, z, 1.0))
+        for a, b in zip(jax.tree.leaves(z), jax.tree.leaves(rhs), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-9)
 
 
 @settings(max_examples=300, deadline=None)

@@ -7,7 +7,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.mechanics.controllers import FMCH
 from btslip_jax.simulation.step import CAUSES, step_map
 from btslip_jax.simulation.walk import walk_jit
 
@@ -53,7 +52,7 @@ def initial_guess(model, speed):
 
 def neutral_speed(model):
     """True when the model's speed direction is neutral (FMCH: a family of gaits by speed)."""
-    return isinstance(model.controller, FMCH)
+    return model.controller.neutral_speed
 
 
 def find_gait(model, speed=1.0, *, S0=None, U=None, tol=None, max_iter=30, pin_speed=None,

@@ -1,4 +1,4 @@
-"""Preflex (paper §2.2.2): the steady nmF gait's activations replayed open-loop."""
+"""Preflex (paper §2.2.2): the steady nmF gait's activations replayed without feedback."""
 
 import jax
 import jax.numpy as jnp
@@ -6,7 +6,7 @@ import numpy as np
 
 from btslip_jax.analysis.gait import find_gait
 from btslip_jax.mechanics.body import BodyState
-from btslip_jax.mechanics.controllers import NMFState, Preflex
+from btslip_jax.mechanics.controllers import Preflex
 from btslip_jax.mechanics.legs import leg
 from btslip_jax.mechanics.model import nmf, replace
 from btslip_jax.simulation.walk import walk_jit
@@ -26,7 +26,7 @@ def activation_profile(model, gait, samples=200):
     ctrl = model.controller
 
     def acts(q, xf, z):
-        z = NMFState(*z) if ctrl.dynamics else None
+        z = ctrl.state_from_leaves(z) if ctrl.dynamics else None
         return jnp.stack(ctrl.activations(leg(model.body, BodyState(*q), xf), z))
 
     A = np.asarray(jax.vmap(acts)(tr.q[sel], tr.foot[sel, 1], tr.z[sel, 1]))
@@ -35,12 +35,18 @@ def activation_profile(model, gait, samples=200):
     return t[order], A[order]
 
 
-def preflex(model=None, gait=None, samples=200, **overrides):
+def preflex(model=None, gait=None, samples=200, *, replay="time", **overrides):
     """Preflex walker: the nmF `model` (default `nmf(**overrides)`) with its hip activations
-    replaced by those of its steady gait as functions of time since each leg's touchdown."""
+    replaced by those of its steady gait, recorded over one stance.
+
+    replay "time" (default, the paper's feed-forward preflex): each leg replays the pattern on
+    the gait's schedule, as a function of the time since the walk started, whatever its
+    actual touchdowns; "touchdown": each leg's pattern restarts at its actual touchdown (an
+    event-synchronised variant). See `Preflex`."""
     model = nmf(**overrides) if model is None else model
     gait = find_gait(model) if gait is None else gait
     t, A = activation_profile(model, gait, samples)
     ctrl = Preflex(nmf=model.controller, t_table=jnp.asarray(t), A_table=jnp.asarray(A),
-                   t_mid=gait.clock)
-    return replace(model, controller=ctrl, name="preflex")
+                   t_mid=gait.clock, step_time=gait.step_time, replay=replay)
+    name = "preflex" if replay == "time" else f"preflex_{replay}"
+    return replace(model, controller=ctrl, name=name)

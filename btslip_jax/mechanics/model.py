@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from btslip_jax.mechanics.body import Body
-from btslip_jax.mechanics.controllers import FMCH, NMF, Preflex
+from btslip_jax.mechanics.controllers import FMCH, NMF, AbstractController, VirtualPivot
 
 
 class Model(eqx.Module):
@@ -19,7 +19,7 @@ class Model(eqx.Module):
     """
 
     body: Body
-    controller: FMCH | NMF | Preflex
+    controller: AbstractController
     policy: eqx.Module | None = None
     speed: float = 1.0
     name: str = eqx.field(static=True, default="fmch")
@@ -86,19 +86,21 @@ def fmch(**overrides) -> Model:
 
 
 _MUSCLE_KEYS = ("phi_ref", "G", "L_mtu0", "r0", "F_max", "l_opt", "v_max_rel", "STIM0", "w",
-                "c", "N", "kappa", "rho", "stim_smooth")
+                "c", "N", "kappa", "rho", "stim_smooth", "stim_min")
 
 
 _POSITIVE_NEURAL = ("T", "dP", "F_max", "l_opt", "r0", "w", "kappa", "rho")
 
 
-def nmf(*, dynamics=True, **overrides) -> Model:
+def nmf(*, dynamics=True, lags=1, **overrides) -> Model:
     """nmF walker (paper §2.1.2, §2.2.2) with Table 3 as the default parameter set.
 
-    Muscle overrides are named MUSCLE_FIELD, e.g. HAM_phi_ref (rad), RF_G (1/N), HAM_w; a
-    bare muscle field (w, N, kappa, ...) sets both muscles. T (activation time constant, s) and
-    dP (feedback delay, s). dynamics=False makes activation quasi-static (no neural states).
-    Body and solver overrides as in `fmch`.
+    Muscle overrides are named MUSCLE_FIELD, e.g. HAM_phi_ref (rad), RF_G (1/N), HAM_w,
+    HAM_stim_min (Sat's lower bound); a bare muscle field (w, N, kappa, stim_min, ...) sets
+    both muscles. T (activation time constant, s) and dP (feedback delay, s). lags: the delay
+    as that many first-order lags of dP / lags in series (lags -> infinity: the exact delay).
+    dynamics=False makes activation quasi-static (no neural states). Body and solver
+    overrides as in `fmch`.
     """
     overrides = dict(overrides)
     body_kw = _split(overrides, _BODY_KEYS)
@@ -122,13 +124,44 @@ def nmf(*, dynamics=True, **overrides) -> Model:
         if field in ("G", "stim_smooth") and float(v) < 0:
             unit = " 1/N" if field == "G" else ""
             raise ValueError(f"{k} must be >= 0{unit}, got {v!r}")
-    ctrl = NMF(dynamics=dynamics, **neural_kw)
+        if field == "stim_min" and not 0 <= float(v) < 1:
+            raise ValueError(f"{k} must be in [0, 1), got {v!r}")
+    if isinstance(lags, bool) or int(lags) != lags or lags < 1:
+        raise ValueError(f"lags must be a positive integer, got {lags!r}")
+    ctrl = NMF(dynamics=dynamics, lags=int(lags), **neural_kw)
     for m, fields in per.items():
         muscle = getattr(ctrl, m)
         for f, v in fields.items():
             muscle = eqx.tree_at(lambda mu, f=f: getattr(mu, f), muscle, jnp.asarray(v, float))
         ctrl = eqx.tree_at(lambda c, m=m: getattr(c, m), ctrl, muscle)
     return _make("nmf", ctrl, body_kw, solver_kw)
+
+
+def vpp_walker(*, r_vpp=0.35, **overrides) -> Model:
+    """Walker with virtual-pivot hip control (`VirtualPivot`; Maus et al. 2010): the GRFs point
+    at a pivot r_vpp (m) above the CoM on the trunk axis. Body and solver overrides as in
+    `fmch`."""
+    overrides = dict(overrides)
+    body_kw = _split(overrides, _BODY_KEYS)
+    solver_kw = _split(overrides, _SOLVER_KEYS)
+    if overrides:
+        raise TypeError(f"vpp_walker() got unknown parameters: {sorted(overrides)}")
+    _validate(body_kw, solver_kw)
+    _check_finite("r_vpp", r_vpp)
+    body = Body(**body_kw)
+    return Model(body=body, controller=VirtualPivot(r=body.r_h + r_vpp), name="vpp",
+                 **solver_kw)
+
+
+MODELS = {"fmch": fmch, "nmf": nmf, "vpp": vpp_walker}
+"""The model factories by name (the command line and the reproduction build models here)."""
+
+
+def build(name, **overrides) -> Model:
+    """The model called `name` (fmch, nmf, vpp) with keyword overrides."""
+    if name not in MODELS:
+        raise ValueError(f"model must be one of {tuple(MODELS)}, got {name!r}")
+    return MODELS[name](**overrides)
 
 
 def replace(model: Model, **changes) -> Model:

@@ -9,6 +9,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+F_MAX = 2000.0
+"""N: Table 3's maximum isometric force of RF and HAM (the unit of the reflex gains U)."""
+
 
 class Muscle(eqx.Module):
     """One hip muscle (RF or HAM) with its reflex (eq. 2.16); SI units, angles in rad.
@@ -21,7 +24,7 @@ class Muscle(eqx.Module):
     G: float  # reflex gain on the leg force, 1/N
     L_mtu0: float = 0.11  # MTU reference length, m
     r0: float = 0.1  # constant moment arm, m
-    F_max: float = 2000.0  # maximum isometric force, N
+    F_max: float = F_MAX  # maximum isometric force, N
     l_opt: float = 0.111  # optimum CE length, m
     v_max_rel: float = -12.0  # maximum shortening velocity, l_opt/s (negative: shortening)
     STIM0: float = 0.01  # stimulation bias, dimensionless
@@ -31,6 +34,7 @@ class Muscle(eqx.Module):
     kappa: float = 5.0  # curvature constant, dimensionless
     rho: float = 0.5  # pennation factor, dimensionless
     stim_smooth: float = 0.0  # width of Sat's smoothing (eq. 2.16), dimensionless (0: a clip)
+    stim_min: float = 0.01  # lower bound of Sat (eq. 2.16; the paper gives none), dimensionless
     sign: int = eqx.field(static=True, default=1)
 
     @property
@@ -68,7 +72,7 @@ class Muscle(eqx.Module):
         return A * self.F_max * self.force_length(l) * self.force_velocity(self.velocity(phid_h))
 
     def stimulation(self, F_leg):
-        """Saturated stimulation Sat(STIM0 + G F_leg) (eq. 2.16), in [0.01, 1].
+        """Saturated stimulation Sat(STIM0 + G F_leg) (eq. 2.16), in [stim_min, 1].
 
         Sat is a clip, whose corner is crossed in double support when the trailing leg's spring
         goes into tension (F_leg < 0) before take-off; the solver's forward-mode Jacobians then
@@ -77,7 +81,7 @@ class Muscle(eqx.Module):
         corners are rounded, lo + sigma softplus((u - lo) / sigma) - sigma softplus((u - hi) /
         sigma), which differs from the clip by at most sigma ln 2 (docs/model.md).
         """
-        lo, hi = 0.01, 1.0
+        lo, hi = self.stim_min, 1.0
         u = self.STIM0 + self.G * F_leg
         sigma = jnp.asarray(self.stim_smooth, float)
         sg = jnp.where(sigma > 0, sigma, 1.0)

@@ -83,7 +83,8 @@ class Lane(NamedTuple):
     feet x (m) and touchdown times (s) of legs a, b; U: gains of this step; g, m: the phase's
     ending condition and the failure margin at (t, y); n: steps walked; tries: solver steps
     in this phase; cause: failure code; cell: the start state's index (-1: idle); S: last
-    section state; clock: time since the stance leg's touchdown at S (s); v_prev, run, inband:
+    section state; clock: the stance leg's clock at S (s; `AbstractController`); v_prev, run,
+    inband:
     stability trackers (last section speed, consecutive small speed changes, all speeds in
     band)."""
 
@@ -268,7 +269,7 @@ def _at_event(model, method, ln: Lane, tr: _Trial, target, tol) -> Lane:
     at = ln._replace(y=y, t=t, t_phase=t, tries=jnp.zeros_like(ln.tries))
 
     touchdown = at._replace(phase=jnp.ones_like(p), foot=(ln.foot[0], foot_placement(body, q)),
-                            td=(ln.td[0], t))
+                            td=(ln.td[0], ph.controller.touchdown_clock(t, ln.clock)))
     takeoff = at._replace(phase=jnp.full_like(p, 2))
     past = section_gap(body, q, ph) > 0  # take-off after the hip passed the new foot
 
@@ -276,10 +277,11 @@ def _at_event(model, method, ln: Lane, tr: _Trial, target, tol) -> Lane:
     v = S[0]
     n = ln.n + 1
     small = jnp.abs(v - ln.v_prev) <= tol
-    walked = at._replace(n=n, S=S, clock=t - ln.td[1], v_prev=v,
+    clock = ph.controller.next_clock(ln.clock, t, t - ln.td[1])
+    walked = at._replace(n=n, S=S, clock=clock, v_prev=v,
                          run=jnp.where(small, ln.run + 1, 0),
                          inband=ln.inband & (jnp.abs(v - target) <= tol))
-    section = _begin_step(model, walked, S, t - ln.td[1])
+    section = _begin_step(model, walked, S, clock)
 
     new = jax.tree.map(lambda a, b, c: jnp.where(p == 0, a, jnp.where(p == 1, b, c)),
                        touchdown, takeoff, section)

@@ -117,20 +117,20 @@ class StepInfo(NamedTuple):
     t_touchdown: jnp.ndarray  # s
     t_takeoff: jnp.ndarray  # s
     hip_energy: jnp.ndarray  # eq. 3.1 over the step, J
-    clock: jnp.ndarray  # time since the new stance leg's touchdown at the new section, s
+    clock: jnp.ndarray  # the new stance leg's clock at the new section (controller.next_clock), s
 
 
 def default_clock(model):
-    """Time since the stance leg's touchdown at the section that a step starts from, s
-    (only Preflex reads it: the nominal value of the gait it replays)."""
-    return jnp.asarray(getattr(model.controller, "t_mid", 0.0), float)
+    """The stance leg's clock at the first section of a walk, s (`section_clock`)."""
+    return jnp.asarray(model.controller.section_clock(), float)
 
 
 def step(model, S, U=None, clock=None, push=None, alive=True, dense=False):
     """One step of the map P(S, U) with its phase solutions.
 
     S: Float[5] section state (xd m/s, y m, yd m/s, phi rad, phid rad/s). U: this step's
-    controller gains (None: the model's). clock: time since the stance leg's touchdown, s.
+    controller gains (None: the model's). clock: the stance leg's clock (s since its touchdown,
+    as the controller counts it; see `AbstractController`).
     push: None or the trunk rate phid (rad/s) set at this step's touchdown (NaN: no push).
     alive: false runs a zero-length step (for lanes that have already failed).
     Returns (S_next, StepInfo, phases) where phases holds the three PhaseResults.
@@ -153,7 +153,7 @@ def step(model, S, U=None, clock=None, push=None, alive=True, dense=False):
     y1 = (q1, r1.y[1], r1.y[2])
 
     dead2 = dead | (r1.cause != 0)
-    ph2 = Phase(ctrl, (0.0, x_b), CONTACT[1], (-clock, r1.t))
+    ph2 = Phase(ctrl, (0.0, x_b), CONTACT[1], (-clock, ctrl.touchdown_clock(r1.t, clock)))
     r2 = solve_phase(model, 1, y1, r1.t, ph2, dead2, dense)
 
     dead3 = dead2 | (r2.cause != 0)
@@ -171,7 +171,7 @@ def step(model, S, U=None, clock=None, push=None, alive=True, dense=False):
         t_touchdown=r1.t,
         t_takeoff=r2.t,
         hip_energy=r3.y[2],
-        clock=r3.t - r1.t,
+        clock=ctrl.next_clock(clock, r3.t, r3.t - ph2.td[1]),
     )
     S_next = jnp.where((cause != 0) | dead, S, S_next)
     return S_next, info, (r1, r2, r3)

@@ -1,0 +1,120 @@
+"""nmF: the neuromuscular FMCH (paper §2.1.2, §2.2.2; eqs. 2.7-2.13, 2.16)."""
+
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from btslip_jax.mechanics.controllers.base import NO_STATE, AbstractUnclocked
+from btslip_jax.mechanics.legs import Leg
+from btslip_jax.mechanics.muscle import F_MAX, Muscle
+
+HAM_PHI_REF_TABLE3 = 3.246  # rad, Table 3 as printed
+HAM_PHI_REF = 2 * math.pi - HAM_PHI_REF_TABLE3  # rad, the same angle read on the hip's other side
+
+
+def _ham():
+    return Muscle(phi_ref=HAM_PHI_REF, G=0.936 / F_MAX, F_max=F_MAX, sign=-1)
+
+
+def _rf():
+    return Muscle(phi_ref=3.291, G=0.624 / F_MAX, F_max=F_MAX, sign=1)
+
+
+class NMFState(NamedTuple):
+    """Neural state of one nmF leg: the delayed leg force F_d (N), a tuple of the `lags`
+    stages of the delay (the last one drives the reflex), and the two activations."""
+
+    F_d: tuple
+    A_RF: jnp.ndarray
+    A_HAM: jnp.ndarray
+
+
+class NMF(AbstractUnclocked):
+    """Neuromuscular FMCH: RF and HAM driven by positive leg-force feedback (eq. 2.16).
+
+    Defaults are Table 3, except the HAM reference angle, read on the other side of the hip
+    (2 pi - 3.246 rad; docs/model.md gives the reason and the evidence).
+    Neural state per leg `NMFState(F_d, A_RF, A_HAM)`: the delayed leg force (N) and the two
+    activations (T dA/dt = Sat(STIM) - A). The delay dP is a chain of `lags` first-order lags
+    of dP / lags each (1: the package's reading; lags -> infinity: the exact delay).
+    With `dynamics=False` the activation is quasi-static, A = Sat(STIM0 + G F_s), no states.
+    T and dP in s.
+    """
+
+    RF: Muscle = eqx.field(default_factory=_rf)
+    HAM: Muscle = eqx.field(default_factory=_ham)
+    T: float = 0.001
+    dP: float = 0.001
+    dynamics: bool = eqx.field(static=True, default=True)
+    lags: int = eqx.field(static=True, default=1)
+
+    def __check_init__(self):
+        if int(self.lags) != self.lags or self.lags < 1:
+            raise ValueError(f"lags must be a positive integer, got {self.lags!r}")
+
+    def activations(self, lg: Leg, z):
+        """(A_RF, A_HAM) of a stance leg."""
+        if self.dynamics:
+            return z.A_RF, z.A_HAM
+        return self.RF.stimulation(lg.F_s), self.HAM.stimulation(lg.F_s)
+
+    def muscle_torque(self, lg: Leg, A_RF, A_HAM):
+        """tau = r0 (F_HAM - F_RF) (eqs. 2.12-2.13), N m."""
+        F_rf = self.RF.force(A_RF, lg.phi_h, lg.phid_h)
+        F_ham = self.HAM.force(A_HAM, lg.phi_h, lg.phid_h)
+        return self.HAM.r0 * F_ham - self.RF.r0 * F_rf
+
+    def torque(self, lg: Leg, z, t_stance):
+        return self.muscle_torque(lg, *self.activations(lg, z))
+
+    def neural_rhs(self, lg: Leg, z, contact):
+        """dz/dt: (dP / lags) dF_1/dt = F_s - F_1 (swing leg: F_s = 0), then each stage lags
+        the one before; T dA/dt = Sat(STIM0 + G F_lags) - A."""
+        if not self.dynamics:
+            return z
+        rate = self.lags / self.dP
+        inputs = (contact * lg.F_s,) + z.F_d[:-1]
+        return NMFState(
+            F_d=tuple((u - f) * rate for u, f in zip(inputs, z.F_d, strict=True)),
+            A_RF=(self.RF.stimulation(z.F_d[-1]) - z.A_RF) / self.T,
+            A_HAM=(self.HAM.stimulation(z.F_d[-1]) - z.A_HAM) / self.T,
+        )
+
+    def neural_rest(self, F_s):
+        """Quasi-steady neural state for a leg force F_s (0 for a swing leg)."""
+        if not self.dynamics:
+            return NO_STATE
+        return NMFState(F_d=(F_s,) * self.lags, A_RF=self.RF.stimulation(F_s),
+                        A_HAM=self.HAM.stimulation(F_s))
+
+    def neural_implicit(self, lg: Leg, z_star, contact, dt):
+        """z with z = z_star + dt neural_rhs(lg, z, contact): an implicit-Euler step of the
+        lags, solved in closed form down the chain (each stage, then the activations)."""
+        if not self.dynamics:
+            return z_star
+        b = dt * self.lags / self.dP
+        u, F_d = contact * lg.F_s, []
+        for f_star in z_star.F_d:
+            u = (f_star + b * u) / (1.0 + b)
+            F_d.append(u)
+        a = dt / self.T
+        return NMFState(F_d=tuple(F_d),
+                        A_RF=(z_star.A_RF + a * self.RF.stimulation(u)) / (1.0 + a),
+                        A_HAM=(z_star.A_HAM + a * self.HAM.stimulation(u)) / (1.0 + a))
+
+    def state_from_leaves(self, leaves):
+        """The neural state from its leaves in order (e.g. a row of `Trajectory.z`)."""
+        return jax.tree.unflatten(jax.tree.structure(self.neural_rest(0.0)), list(leaves))
+
+    def gains(self):
+        """The per-step control input U = (g_HAM, g_RF) = (G_HAM, G_RF) F_max, the gains of
+        Table 3 in units of F_max (0.936, 0.624; dimensionless, as in the paper's Fig. 5c)."""
+        return jnp.stack([jnp.asarray(self.HAM.G * self.HAM.F_max, float),
+                          jnp.asarray(self.RF.G * self.RF.F_max, float)])
+
+    def with_gains(self, U):
+        return eqx.tree_at(lambda c: (c.HAM.G, c.RF.G), self,
+                           (U[0] / self.HAM.F_max, U[1] / self.RF.F_max))
