@@ -3,7 +3,7 @@
 Prints one table (each row a reading or a change of Table 3: its period-one gait at mid-stance,
 Floquet multipliers, 50-step walk) and writes experiments/results/nmf_readings.json.
 
-Readings (all: Table 2 body, Table 3 muscles, MODEL.md conventions, the package's defaults
+Readings (all: Table 2 body, Table 3 muscles, docs/conventions.md, the package's defaults
 rtol 1e-8 / atol 1e-9):
 - literal: Table 3 as printed (phi_ref_HAM = 3.246 rad), walked 50 steps from upright starts;
 - default: phi_ref_HAM read on the other side of the hip (2 pi - 3.246), the package default;
@@ -13,16 +13,18 @@ rtol 1e-8 / atol 1e-9):
 - T (1 ms) vs 0.1 ms and 10 ms; the delay dP as a first-order lag (package) vs dP = 0.1 ms vs a
   chain of n lags of dP/n (n = 4, 8; n -> inf is the exact delay; Richardson in 1/n gives the
   exact-delay limit) vs quasi-static activation;
-- activation limits: clip of STIM at 0 instead of 0.01 (= STIM0) (subclass, no package edit);
+- activation limits: Sat's lower bound at 0 instead of 0.01 (= STIM0) (`stim_min`);
 - g_HAM re-solved so that the gait's own speed is exactly 1 m/s;
 - strict-stability candidates: the smallest changes found (by the searches in docs/model.md)
   that bring every multiplier inside the unit circle at 1 m/s.
 With --full also: parametric sensitivities of the speed multiplier at 1 m/s (speed held by
 g_HAM), the f_v decomposition (STIM0 = 0, clip 0, quasi-static, v_max -> inf: the multiplier
-goes to 1) and the VBLA-timing reading (angle of attack held from the mid-stance section).
+goes to 1). (The VBLA-timing reading of docs/model.md, the angle of attack held from the
+mid-stance section, was computed by an earlier version of this script with a private Body
+subclass; it is recorded there and no longer rerun.)
 
 Run: python experiments/nmf_readings.py [--full]   (default ~3 min on 2 CPU cores, most of it jit
-compilation; --full ~6.5 min)
+compilation; --full ~6 min)
 """
 
 import argparse
@@ -39,16 +41,10 @@ import numpy as np
 
 import btslip_jax as bj
 from btslip_jax.analysis.gait import describe_gait, initial_guess
-from btslip_jax.mechanics.body import Body
-from btslip_jax.mechanics.controllers import NMF
-from btslip_jax.mechanics.muscle import Muscle
-from btslip_jax.simulation.step import CAUSES, section_to_state, step_map
-from btslip_jax.simulation.walk import walk_jit
 
 RESULTS = Path(__file__).resolve().parent / "results"
-DEG = math.pi / 180.0
+DEG = bj.DEG
 TWO_PI = 2 * math.pi
-F_MAX = 2000.0
 TABLE3 = dict(
     g_HAM=0.936,
     g_RF=0.624,
@@ -62,6 +58,7 @@ TABLE3 = dict(
     dP=1e-3,
 )
 S_DEFAULT = np.array([1.02368337, 1.09008616, 1.02162063e-03, 1.57156400, 3.02878648e-02])
+G_HAM = 0  # the index of g_HAM in the nmF gains U = (g_HAM, g_RF)
 
 
 def log(msg):
@@ -82,178 +79,32 @@ def arrayify(model):
     return jax.tree.map(conv, model)
 
 
-def make(dynamics=True, **p):
-    """nmF model with Table 3 (HAM angle on the other side) and overrides p; gains g in F_max."""
+def make(dynamics=True, lags=1, **p):
+    """nmF model with Table 3 (HAM angle on the other side) and overrides p (any `bj.nmf`
+    keyword; gains g_HAM, g_RF in F_max units)."""
     q = {**TABLE3, **p}
-    kw = {k: v for k, v in q.items() if k not in ("g_HAM", "g_RF")}
+    g = jnp.asarray([q.pop("g_HAM"), q.pop("g_RF")], float)
     if not dynamics:
-        kw.pop("T"), kw.pop("dP")
-    kw["HAM_G"], kw["RF_G"] = q["g_HAM"] / F_MAX, q["g_RF"] / F_MAX
-    return arrayify(bj.nmf(dynamics=dynamics, **{k: jnp.asarray(v, float) for k, v in kw.items()}))
+        q.pop("T"), q.pop("dP")
+    model = bj.nmf(dynamics=dynamics, lags=lags, **q)
+    return arrayify(with_gains(model, g))
+
+
+def with_gains(model, U):
+    return eqx.tree_at(lambda m: m.controller, model, model.controller.with_gains(U))
 
 
 def get_gHAM(model):
-    return float(model.controller.HAM.G * model.controller.HAM.F_max)
+    return float(model.controller.gains()[G_HAM])
 
 
 def set_field(model, path, value):
     return eqx.tree_at(path, model, jnp.asarray(value, float))
 
 
-class ClipMuscle(Muscle):
-    """Muscle whose stimulation is clipped to [lo, 1] (the package clips to [0.01, 1])."""
-
-    lo: float = 0.01
-
-    def stimulation(self, F_leg):
-        return jnp.clip(self.STIM0 + self.G * F_leg, self.lo, 1.0)
-
-
-_MUSCLE_FIELDS = (
-    "phi_ref",
-    "G",
-    "L_mtu0",
-    "r0",
-    "F_max",
-    "l_opt",
-    "v_max_rel",
-    "STIM0",
-    "w",
-    "c",
-    "N",
-    "kappa",
-    "rho",
-)
-
-
-def with_clip(model, lo):
-    c = model.controller
-
-    def conv(m):
-        return ClipMuscle(
-            **{f: getattr(m, f) for f in _MUSCLE_FIELDS}, sign=m.sign, lo=jnp.asarray(lo, float)
-        )
-
-    c = eqx.tree_at(lambda c: (c.RF, c.HAM), c, (conv(c.RF), conv(c.HAM)))
-    return eqx.tree_at(lambda m: m.controller, model, c)
-
-
-class ChainNMF(NMF):
-    """nmF with the delay dP as n first-order lags of dP/n in series (n -> inf: exact delay).
-
-    Neural state per leg (F_1..F_n, A_RF, A_HAM); n = 1 is the package's lag."""
-
-    n: int = eqx.field(static=True, default=1)
-
-    @property
-    def n_neural(self):
-        return self.n + 2
-
-    def activations(self, lg, z):
-        return z[self.n], z[self.n + 1]
-
-    def neural_rhs(self, lg, z, contact):
-        n, F = self.n, z[: self.n]
-        inp = jnp.concatenate([jnp.stack([contact * lg.F_s]), F[:-1]])
-        Fd = F[-1]
-        return jnp.concatenate(
-            [
-                (inp - F) / (self.dP / n),
-                jnp.stack(
-                    [
-                        (self.RF.stimulation(Fd) - z[n]) / self.T,
-                        (self.HAM.stimulation(Fd) - z[n + 1]) / self.T,
-                    ]
-                ),
-            ]
-        )
-
-    def neural_rest(self, F_s):
-        return jnp.concatenate(
-            [
-                jnp.ones((self.n,)) * F_s,
-                jnp.stack([self.RF.stimulation(F_s), self.HAM.stimulation(F_s)]),
-            ]
-        )
-
-
-def with_chain(model, n):
-    c = model.controller
-    new = ChainNMF(RF=c.RF, HAM=c.HAM, T=c.T, dP=c.dP, dynamics=True, n=n)
-    return eqx.tree_at(lambda m: m.controller, model, new)
-
-
-class BlendAlphaBody(Body):
-    """alpha = (1 - s) VBLA(current state) + s alpha_set (s = 1: the angle held from the
-    section, set per step by `step_map_section_alpha`)."""
-
-    alpha: float = 1.38
-    s: float = 0.0
-
-    def attack_angle(self, q):
-        return (1.0 - self.s) * Body.attack_angle(self, q) + self.s * self.alpha
-
-
-def with_blend_alpha(model, s):
-    b = model.body
-    nb = BlendAlphaBody(
-        m=b.m,
-        J=b.J,
-        r_h=b.r_h,
-        L0=b.L0,
-        g=b.g,
-        mu=b.mu,
-        k_N=b.k_N,
-        alpha=jnp.asarray(1.38),
-        s=jnp.asarray(s, float),
-    )
-    return eqx.tree_at(lambda m: m.body, model, nb)
-
-
-def step_map_section_alpha(model, S):
-    q0 = section_to_state(model, jnp.asarray(S, float))
-    alpha = Body.attack_angle(model.body, q0)
-    return step_map(eqx.tree_at(lambda m: m.body.alpha, model, alpha), S)
-
-
 # ----------------------------------------------------------------------------- fixed points
 
-
-@eqx.filter_jit
-def resjac(model, S):
-    def f(S):
-        S1, info = step_map(model, S)
-        return S1, (S1 - S, info.cause)
-
-    J, (r, cause) = jax.jacfwd(f, has_aux=True)(S)
-    return r, J, cause
-
-
-@eqx.filter_jit
-def resjac_sa(model, S):
-    def f(S):
-        S1, info = step_map_section_alpha(model, S)
-        return S1, (S1 - S, info.cause)
-
-    J, (r, cause) = jax.jacfwd(f, has_aux=True)(S)
-    return r, J, cause
-
-
-@eqx.filter_jit
-def resjac_g(model, S):
-    """Residual, dP/dS and dP/dg_HAM (g_HAM = G_HAM F_max)."""
-
-    def f(x):
-        m = eqx.tree_at(
-            lambda m: m.controller.HAM.G,
-            model,
-            model.controller.HAM.G + x[5] / model.controller.HAM.F_max,
-        )
-        S1, info = step_map(m, x[:5])
-        return S1, (S1 - x[:5], info.cause)
-
-    J, (r, cause) = jax.jacfwd(f, has_aux=True)(jnp.concatenate([S, jnp.zeros(1)]))
-    return r, J[:, :5], J[:, 5], cause
+_fixed_point = eqx.filter_jit(bj.fixed_point)
 
 
 def mults(J):
@@ -261,45 +112,29 @@ def mults(J):
     return m[np.argsort(-np.abs(m))]
 
 
-def newton(model, S, tol=1e-10, max_iter=30, rj=resjac):
-    """Fixed point of the step map (all five components free). (S, J) or (None, reason)."""
-    S = jnp.asarray(S, float)
-    res = np.inf
-    for _ in range(max_iter):
-        r, J, cause = rj(model, S)
-        if int(cause) != 0:
-            return None, f"step fails ({CAUSES[int(cause)]})"
-        res = float(jnp.max(jnp.abs(r)))
-        if res < tol:
-            return (np.asarray(S), np.asarray(J)), "ok"
-        dx = np.linalg.solve(np.asarray(J) - np.eye(5), -np.asarray(r))
-        S = S + jnp.asarray(dx) * min(1.0, 0.05 / np.max(np.abs(dx)))
-    return None, f"Newton does not converge (residual {res:.1e})"
+def _solved(fp):
+    if int(fp.cause) != 0:
+        return f"step fails ({bj.CAUSES[int(fp.cause)]})"
+    if not float(fp.residual) < 1e-8:
+        return f"Newton does not converge (residual {float(fp.residual):.1e})"
+    return "ok"
 
 
-def newton_pinned(model, S, v=1.0, tol=1e-10, max_iter=30):
-    """Fixed point with xd = v, g_HAM as the extra unknown. (model, S, J) or (None, reason)."""
-    S = np.asarray(S, float).copy()
-    S[0] = v
-    res = np.inf
-    for _ in range(max_iter):
-        r, J, Jg, cause = resjac_g(model, jnp.asarray(S))
-        if int(cause) != 0:
-            return None, f"step fails ({CAUSES[int(cause)]})"
-        r = np.asarray(r)
-        res = np.max(np.abs(r))
-        if res < tol:
-            return (model, S, np.asarray(J)), "ok"
-        A = np.column_stack([(np.asarray(J) - np.eye(5))[:, 1:], np.asarray(Jg)])
-        dx = np.linalg.lstsq(A, -r, rcond=None)[0]
-        sc = min(1.0, 0.05 / max(1e-16, np.max(np.abs(dx[:4]))))
-        S[1:] += sc * dx[:4]
-        model = set_field(
-            model,
-            lambda m: m.controller.HAM.G,
-            model.controller.HAM.G + sc * dx[4] / model.controller.HAM.F_max,
-        )
-    return None, f"Newton does not converge (residual {res:.1e})"
+def newton(model, S):
+    """The gait (all five components free): ((S, J), "ok") or (None, reason)."""
+    fp = _fixed_point(model, jnp.asarray(S, float), tol=1e-10, max_dx=0.05)
+    msg = _solved(fp)
+    return ((np.asarray(fp.S), np.asarray(fp.J)) if msg == "ok" else None), msg
+
+
+def newton_pinned(model, S, v=1.0):
+    """The gait at speed v with g_HAM solved for: ((model, S, J), "ok") or (None, reason)."""
+    fp = _fixed_point(model, jnp.asarray(S, float), pin_speed=v, free_gain=G_HAM, tol=1e-10,
+                      max_dx=0.05)
+    msg = _solved(fp)
+    if msg != "ok":
+        return None, msg
+    return (with_gains(model, fp.U), np.asarray(fp.S), np.asarray(fp.J)), msg
 
 
 def continue_pinned(model, S, changes, n_sub=5, v=1.0):
@@ -322,7 +157,7 @@ def continue_pinned(model, S, changes, n_sub=5, v=1.0):
 def figures(model, S, J):
     """Gait figures at a fixed point: describe_gait plus the mean trunk angle over a step."""
     g = describe_gait(model, jnp.asarray(S), model.controller.gains(), 0.0, J)
-    w = walk_jit(model, jnp.asarray(S), 2, dense=40, rule="survive")  # same call: cached
+    w = bj.walk_jit(model, jnp.asarray(S), 2, dense=40, rule="survive")  # same call: cached
     t = np.asarray(w.trajectory.t)
     phi = np.asarray(w.trajectory.q[:, 2])
     k = t <= float(w.info.step_time[0]) + 1e-12
@@ -346,12 +181,12 @@ def walk50(model, S0, push_step=None, push=-50 * DEG):
     pushes = np.full(50, np.nan)
     if push_step is not None:
         pushes[push_step] = push
-    w = walk_jit(model, jnp.asarray(S0, float), 50, pushes=jnp.asarray(pushes))
+    w = bj.walk_jit(model, jnp.asarray(S0, float), 50, pushes=jnp.asarray(pushes))
     phis = np.asarray(w.S[:, 3]) / DEG
     return dict(
         stable=bool(w.stable),
         n_steps=int(w.n_steps),
-        cause=CAUSES[int(w.cause)],
+        cause=bj.CAUSES[int(w.cause)],
         final_speed=float(w.final_speed),
         phi_deg=[round(float(p), 3) for p in phis],
         xd=[round(float(x), 4) for x in np.asarray(w.S[:, 0])],
@@ -365,14 +200,14 @@ def upright_start(model):
 # ----------------------------------------------------------------------------- rows
 
 
-def row(name, reading, model, S_seed, *, pinned=False, walks=False, rj=resjac, figs=True):
+def row(name, reading, model, S_seed, *, pinned=False, walks=False, figs=True):
     t0 = time.time()
     if pinned:
         out, msg = newton_pinned(model, S_seed)
         if out is not None:
             model, S, J = out
     else:
-        out, msg = newton(model, S_seed, rj=rj)
+        out, msg = newton(model, S_seed)
         if out is not None:
             S, J = out
     r = dict(name=name, reading=reading, status=msg)
@@ -495,7 +330,7 @@ def main(argv=None):
         r, g = row(
             f"delay chain n = {n}",
             f"dP = 1 ms as {n} lags of dP/{n} (-> exact delay)",
-            with_chain(base, n),
+            make(lags=n),
             S_def,
             figs=False,
         )
@@ -512,7 +347,7 @@ def main(argv=None):
         row(
             "clip lower bound 0",
             "Sat(STIM) in [0, 1] (STIM0 = 0.01 kept)",
-            with_clip(base, 0.0),
+            make(stim_min=0.0),
             S_def,
             figs=False,
         )[0]
@@ -627,7 +462,7 @@ def main(argv=None):
 def full_extras(base, S_def):
     extra = {}
     log("4. f_v decomposition (quasi-static, STIM0 = 0, clip 0; v_max -> inf at 1 m/s)")
-    m = with_clip(make(dynamics=False, HAM_STIM0=0.0, RF_STIM0=0.0), 0.0)
+    m = make(dynamics=False, HAM_STIM0=0.0, RF_STIM0=0.0, stim_min=0.0)
     out, msg = newton_pinned(m, np.array([1.0632, 1.0888, 4e-4, 1.5714, 0.0407]))
     dec = []
     if out is not None:
@@ -647,22 +482,7 @@ def full_extras(base, S_def):
             log(f"  v_max_rel {vm:g}: |mu| = {np.round(np.abs(mults(J)), 4)}")
     extra["fv_decomposition"] = dec
 
-    log("5. VBLA angle held from the mid-stance section (homotopy s: 0 continuous -> 1 held)")
-    m = with_blend_alpha(base, 0.0)
-    s, ds, S, path = 0.0, 0.05, S_def, []
-    while s < 1.0 and ds > 1e-3:
-        s1 = min(1.0, s + ds)
-        o, msg = newton(eqx.tree_at(lambda q: q.body.s, m, jnp.asarray(s1)), S, rj=resjac_sa)
-        if o is None:
-            ds /= 2
-            continue
-        s, S = s1, o[0]
-        path.append(dict(s=s, S=S.tolist(), mult_abs=np.abs(mults(o[1])).tolist()))
-        ds = min(1.5 * ds, 0.1)
-    extra["vbla_section"] = dict(reached_s=s, last_status=msg, path=path)
-    log(f"  VBLA held: homotopy reached s = {s:.3f} ({msg})")
-
-    log("6. sensitivities of the speed multiplier at 1 m/s (speed held by g_HAM)")
+    log("5. sensitivities of the speed multiplier at 1 m/s (speed held by g_HAM)")
     extra["sensitivities"] = sensitivities(base, S_def)
     return extra
 

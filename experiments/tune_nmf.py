@@ -68,7 +68,7 @@ def main(argv=None):
     import scipy.optimize as so
 
     import btslip_jax as bj
-    from btslip_jax.analysis import tune as T
+    from btslip_jax.analysis import tuning as T
     from btslip_jax.analysis.basin import GRIDS, basin
     from btslip_jax.analysis.basin import versions as stack_versions
     from btslip_jax.analysis.gait import find_gait

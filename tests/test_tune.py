@@ -1,4 +1,4 @@
-"""Tests for btslip_jax.analysis.tune: objective gradients against central differences, short
+"""Tests for docs/tuning.md: objective gradients against central differences, short
 tune runs.
 
 Gradient checks: forward-mode gradients (jax.jacfwd, fixed point by the implicit function
@@ -12,7 +12,7 @@ All on quasi-static nmF (nmf(dynamics=False), ~10x cheaper than with activation 
 The cold jit compile of each objective takes 1-5 min on a small CPU machine; the fast tests
 share one compile (robustness, 4 pushes, 2 steps); the other objectives are marked slow.
 Sat's corners are rounded (stim_smooth 1e-3) so that second derivatives (the multipliers'
-gradient) are accurate: see btslip_jax.analysis.tune.
+gradient) are accurate: see docs/tuning.md.
 """
 
 import math
@@ -28,7 +28,7 @@ import optax  # noqa: E402
 import pytest  # noqa: E402
 
 import btslip_jax as bj  # noqa: E402
-from btslip_jax.analysis import tune as T  # noqa: E402
+from btslip_jax.analysis import tuning as T  # noqa: E402
 from btslip_jax.simulation.walk import walk  # noqa: E402
 
 DEG = math.pi / 180.0
@@ -119,7 +119,7 @@ def test_cli_parses_tune():
          "--json", "--quasi-static"])
     assert (args.objective, args.steps, args.lr, args.json, args.quasi_static) == (
         "energy", 3, 0.02, True, True)
-    assert args._command.run == "btslip_jax.analysis.tune:cmd_tune"
+    assert args._command.name == "tune"
 
 
 # ---- robustness (fast: one compile shared by both tests) -------------------------------------
@@ -156,7 +156,7 @@ def test_tune_improves_robustness(robust):
 @pytest.mark.slow
 def test_stability_gradient_matches_central_differences():
     """The multipliers' gradient needs second derivatives of P (nested jax.jacfwd); with Sat's
-    corners rounded (stim_smooth, see btslip_jax.analysis.tune) they match central differences."""
+    corners rounded (stim_smooth, see docs/tuning.md) they match central differences."""
     obj, theta = T.make_objective(tight(), "stability")
     v, g, aux = T.value_and_grad(obj, theta, S_QS)
     T.check_aux(obj, aux)
