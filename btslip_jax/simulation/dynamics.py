@@ -21,14 +21,9 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from btslip_jax.constants import CAUSES  # noqa: F401 (re-exported: the causes' codes)
 from btslip_jax.mechanics.body import BodyState
 from btslip_jax.mechanics.legs import grf, leg
-
-CAUSES = ("none", "low_com", "trunk", "flight", "timeout", "solver", "no_midstance")
-"""Failure causes by code: 0 none; 1 CoM below L0/2; 2 trunk angle outside (0.1, pi - 0.1);
-3 the only stance leg unloads in single support; 4 a phase did not reach its event in time;
-5 the solver failed; 6 the trailing leg takes off only after the hip has passed the leading
-foot, so the step has no single-support mid-stance (the section does not exist)."""
 
 TRUNK_MARGIN = 0.1  # rad: the trunk angle must stay in (0.1, pi - 0.1)
 CONTACT = ((1.0, 0.0), (1.0, 1.0), (0.0, 1.0))

@@ -37,82 +37,23 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from jax.sharding import Mesh, PartitionSpec
 
-from btslip_jax.mechanics.legs import leg
+from btslip_jax.constants import RULES
 from btslip_jax.simulation import rk
-from btslip_jax.simulation.dynamics import (
-    Phase,
-    foot_placement,
-    margins,
-    section_gap,
-    start_of_step,
-    state_to_section,
-    swing_foot_x,
-    takeoff_load,
-    touchdown_gap,
-    vector_field,
+from btslip_jax.simulation.dynamics import start_of_step
+from btslip_jax.simulation.lane import (
+    Config,
+    Lane,
+    at_event,
+    stability,
+    start_walk,
+    step_gains,
+    trial,
 )
-from btslip_jax.simulation.roots import chebyshev_points, interpolant_root
 from btslip_jax.simulation.step import default_clock
 
 TAIL_SHRINK = 8
 """Once the queue is empty and at most lanes / TAIL_SHRINK walks are left, they are moved to a
 loop that many times narrower (the last walks would otherwise pay for every idle lane)."""
-NODES = chebyshev_points(9)
-"""Where an event condition is sampled in the step that crossed it (`roots`)."""
-RULES = ("settled", "final", "every", "survive")
-_MARGIN_CAUSE = np.array([1, 2, 2, 3])
-
-
-class Config(NamedTuple):
-    """Static settings of one engine compilation.
-
-    steps: steps per walk; lanes: walks side by side per device; event_slots, refill_slots:
-    lanes per iteration that may locate an event or start a new walk."""
-
-    steps: int
-    lanes: int = 256
-    event_slots: int = 32
-    refill_slots: int = 16
-
-
-class Lane(NamedTuple):
-    """The state of one lane (all fields scalars or small tuples of scalars).
-
-    y = (q, z) at time t (s since the section that began this step); f: f_E(t, y) (kept for
-    FSAL methods); h: next step size (s); phase 0/1/2 and its start time t_phase; foot, td:
-    feet x (m) and touchdown times (s) of legs a, b; U: gains of this step; g, m: the phase's
-    ending condition and the failure margin at (t, y); n: steps walked; tries: solver steps
-    in this phase; cause: failure code; cell: the start state's index (-1: idle); S: last
-    section state; clock: the stance leg's clock at S (s; `AbstractController`); v_prev, run,
-    inband:
-    stability trackers (last section speed, consecutive small speed changes, all speeds in
-    band)."""
-
-    y: tuple
-    f: tuple
-    t: jnp.ndarray
-    h: jnp.ndarray
-    phase: jnp.ndarray
-    t_phase: jnp.ndarray
-    foot: tuple
-    td: tuple
-    U: jnp.ndarray
-    g: jnp.ndarray
-    m: jnp.ndarray
-    n: jnp.ndarray
-    tries: jnp.ndarray
-    cause: jnp.ndarray
-    cell: jnp.ndarray
-    S: jnp.ndarray
-    clock: jnp.ndarray
-    v_prev: jnp.ndarray
-    run: jnp.ndarray
-    inband: jnp.ndarray
-    trials: jnp.ndarray
-    accepted: jnp.ndarray
-    waits: jnp.ndarray
-
-
 class Cells(NamedTuple):
     """Per-cell results: steps walked, failure cause (`CAUSES`), last section state
     Float[N 5], preflex clock (s) and the stability verdict; and where the work went: solver
@@ -128,168 +69,6 @@ class Cells(NamedTuple):
     accepted: jnp.ndarray
     waits: jnp.ndarray
     finished: jnp.ndarray
-
-
-# --------------------------------------------------------------------------- one lane
-
-
-def _phase_args(model, ln: Lane) -> Phase:
-    p = ln.phase
-    contact = (jnp.where(p < 2, 1.0, 0.0), jnp.where(p > 0, 1.0, 0.0))
-    return Phase(model.controller.with_gains(ln.U), ln.foot, contact, ln.td)
-
-
-def _field(model, ph: Phase):
-    """(f, solve) of `rk.attempt`: the vector field, and the implicit neural stage of the legs
-    at a stage's body state."""
-
-    def f(t, y):
-        return vector_field(model.body, y, t, ph)[0]
-
-    def solve(t, q, z_star, dt):
-        return tuple(ph.controller.neural_implicit(leg(model.body, q, ph.foot[i]), z_star[i],
-                                                   ph.contact[i], dt) for i in (0, 1))
-
-    return f, solve
-
-
-def _primary(body, y, t, ph: Phase, p):
-    """The ending condition of the lane's phase p (`dynamics.primary`, p traced)."""
-    return jnp.where(p == 0, touchdown_gap(body, y[0]),
-                     jnp.where(p == 1, takeoff_load(body, y, t, ph), section_gap(body, y[0], ph)))
-
-
-def _failure(body, q, ph: Phase, p):
-    """(smallest failure margin, its cause code) in phase p (`dynamics.failure_margin`)."""
-    lg = leg(body, q, jnp.where(p == 0, ph.foot[0], ph.foot[1]))
-    m = margins(body, q, lg)
-    m = m.at[3].set(jnp.where(p == 1, jnp.inf, m[3]))
-    return jnp.min(m), jnp.asarray(_MARGIN_CAUSE)[jnp.argmin(m)]
-
-
-def _conditions(model, method, ln: Lane) -> Lane:
-    """f (FSAL methods), g and m of a lane at its (t, y, phase)."""
-    ph = _phase_args(model, ln)
-    f = _field(model, ph)[0](ln.t, ln.y) if method.fsal else ln.f
-    m, _ = _failure(model.body, ln.y[0], ph, ln.phase)
-    return ln._replace(f=f, g=_primary(model.body, ln.y, ln.t, ph, ln.phase), m=m)
-
-
-def _gains(model, S):
-    return model.controller.gains() if model.policy is None else model.policy(S)
-
-
-def _begin_step(model, ln: Lane, S, clock) -> Lane:
-    """The lane at the section S: body and neural states rebuilt from S (`dynamics`), the
-    new stance leg as leg a, touchdown at once if the swing foot is at or below ground."""
-    body = model.body
-    U = _gains(model, S)
-    q, z = start_of_step(body, model.controller.with_gains(U), S)
-    now = touchdown_gap(body, q) <= 0
-    zero = jnp.zeros_like(q.y)
-    foot = (zero, jnp.where(now, foot_placement(body, q), swing_foot_x(body, q)))
-    return ln._replace(y=(q, z), t=zero, t_phase=zero, phase=jnp.where(now, 1, 0), foot=foot,
-                       td=(-clock, zero), U=U, tries=jnp.zeros_like(ln.tries), S=S, clock=clock)
-
-
-def _fresh(model, method, proto: Lane, S0, clock0, cell, target, tol):
-    """A lane that starts walking from the section state S0 (cell index `cell`)."""
-    ln = _begin_step(model, proto._replace(cell=cell), S0, clock0)
-    ln = ln._replace(v_prev=S0[0], run=jnp.zeros_like(proto.run),
-                     inband=jnp.abs(S0[0] - target) <= tol)
-    ln = _conditions(model, method, ln)
-    _, c0 = _failure(model.body, ln.y[0], _phase_args(model, ln), ln.phase)
-    return ln._replace(cause=jnp.where(ln.m <= 0, c0, 0))
-
-
-class _Trial(NamedTuple):
-    att: rk.Attempt
-    h: jnp.ndarray
-    accepted: jnp.ndarray
-    factor: jnp.ndarray
-    g1: jnp.ndarray
-    m1: jnp.ndarray
-    cause1: jnp.ndarray
-    fired: jnp.ndarray
-    failed: jnp.ndarray
-
-
-def _trial(model, method, ln: Lane) -> _Trial:
-    """One trial step of the lane, its acceptance and what it crossed."""
-    ph = _phase_args(model, ln)
-    f, solve = _field(model, ph)
-    h = jnp.minimum(ln.h, ln.t_phase + model.max_phase_time - ln.t)
-    f0 = ln.f if method.fsal else f(ln.t, ln.y)
-    att = rk.attempt(method, f, solve, ln.t, ln.y, f0, h, model.rtol, model.atol)
-    accepted = att.err < 1.0
-    factor = rk.step_factor(att.err, accepted)
-    g1 = _primary(model.body, att.y1, ln.t + h, ph, ln.phase)
-    m1, cause1 = _failure(model.body, att.y1[0], ph, ln.phase)
-    up = (ln.g <= 0) & (g1 > 0)
-    down = (ln.g > 0) & (g1 <= 0)
-    fired = accepted & jnp.where(ln.phase == 2, up, down)
-    failed = accepted & (ln.m > 0) & (m1 <= 0)
-    return _Trial(att, h, accepted, factor, g1, m1, cause1, fired, failed)
-
-
-def _stability(cfg: Config, ln: Lane, rule, window, target, tol):
-    """The verdict of rule (an index into RULES) for a lane that has finished (see
-    `walk.is_stable`)."""
-    survived = ln.n >= cfg.steps
-    verdicts = jnp.stack([ln.run >= jnp.minimum(window, cfg.steps),  # settled
-                          jnp.abs(ln.S[0] - target) <= tol,  # final
-                          ln.inband,  # every
-                          jnp.asarray(True)])  # survive
-    return survived & verdicts[rule]
-
-
-def _at_event(model, method, ln: Lane, tr: _Trial, target, tol) -> Lane:
-    """Locate the event of an event lane in its step and apply the phase's reset there."""
-    body = model.body
-    ph = _phase_args(model, ln)
-    att, h, p = tr.att, tr.h, ln.phase
-    by_fail = ~tr.fired  # only the failure margin crossed: locate that
-
-    def cond(theta):
-        y = rk.dense(method, ln.y, att.k, h, theta)
-        g = _primary(body, y, ln.t + theta * h, ph, p)
-        return jnp.where(by_fail, _failure(body, y[0], ph, p)[0], g)
-
-    x, w = NODES
-    values = jax.vmap(cond)(jnp.asarray(x))
-    # the ends as the trial step saw them, so that the samples change sign
-    values = values.at[0].set(jnp.where(by_fail, ln.m, ln.g))
-    values = values.at[-1].set(jnp.where(by_fail, tr.m1, tr.g1))
-    theta = interpolant_root(values, jnp.asarray(x), jnp.asarray(w))
-    y = rk.dense(method, ln.y, att.k, h, theta)
-    t = ln.t + theta * h
-    q = y[0]
-    m_ev, c_ev = _failure(body, q, ph, p)
-    fail = by_fail | (m_ev < 0)
-    at = ln._replace(y=y, t=t, t_phase=t, tries=jnp.zeros_like(ln.tries))
-
-    touchdown = at._replace(phase=jnp.ones_like(p), foot=(ln.foot[0], foot_placement(body, q)),
-                            td=(ln.td[0], ph.controller.touchdown_clock(t, ln.clock)))
-    takeoff = at._replace(phase=jnp.full_like(p, 2))
-    past = section_gap(body, q, ph) > 0  # take-off after the hip passed the new foot
-
-    S = state_to_section(q)
-    v = S[0]
-    n = ln.n + 1
-    small = jnp.abs(v - ln.v_prev) <= tol
-    clock = ph.controller.next_clock(ln.clock, t, t - ln.td[1])
-    walked = at._replace(n=n, S=S, clock=clock, v_prev=v,
-                         run=jnp.where(small, ln.run + 1, 0),
-                         inband=ln.inband & (jnp.abs(v - target) <= tol))
-    section = _begin_step(model, walked, S, clock)
-
-    new = jax.tree.map(lambda a, b, c: jnp.where(p == 0, a, jnp.where(p == 1, b, c)),
-                       touchdown, takeoff, section)
-    new = _conditions(model, method, new)
-    cause = jnp.where(fail, c_ev, jnp.where((p == 1) & past, 6, 0))
-    # a failed lane keeps its last section (S, n) and reports the cause
-    new = jax.tree.map(lambda a, b: jnp.where(cause != 0, a, b), ln, new)
-    return new._replace(cause=cause, waits=ln.waits - 1)  # this event found its slot
 
 
 # --------------------------------------------------------------------------- one device
@@ -333,13 +112,13 @@ def _device_run(model, cfg: Config, S0, clock0, rule, window, target, band):
         return _result(cfg, ln, rule, window, target, tol, it)
 
     pack_out, unpack_out = _packer(result(proto, jnp.zeros((), int)))
-    pack_trial, unpack_trial = _packer(_trial(model, method, proto))
+    pack_trial, unpack_trial = _packer(trial(model, method, proto))
     cell_row = _row_of(proto, "cell")
 
     def fresh(cell):
         i = jnp.minimum(cell, n_cells - 1)
         real = (cell < n_cells) & jnp.all(jnp.isfinite(S0[i]))
-        return pack(_fresh(model, method, proto, S_safe[i], clock0[i],
+        return pack(start_walk(model, method, proto, S_safe[i], clock0[i],
                            jnp.where(real, cell, -1), target, tol))
 
     def finish(lanes, out, it):
@@ -356,7 +135,7 @@ def _device_run(model, cfg: Config, S0, clock0, rule, window, target, band):
     def advance(v):
         """One trial step of a lane: accepted, rejected, or an event to locate."""
         ln = unpack(v)
-        tr = _trial(model, method, ln)
+        tr = trial(model, method, ln)
         active = ln.cell >= 0
         bad = ~jnp.isfinite(tr.att.err) | (ln.tries >= model.max_steps)
         event = active & (tr.fired | tr.failed) & ~bad
@@ -375,7 +154,7 @@ def _device_run(model, cfg: Config, S0, clock0, rule, window, target, band):
 
     def locate(v, w):
         """The event of a slotted lane, in the trial step that crossed it."""
-        return pack(_at_event(model, method, unpack(v), unpack_trial(w), target, tol))
+        return pack(at_event(model, method, unpack(v), unpack_trial(w), target, tol))
 
     def body(carry, L, K):
         lanes, nxt, out, it = carry
@@ -437,7 +216,7 @@ def _row_of(proto: Lane, field):
 def _result(cfg, ln: Lane, rule, window, target, tol, it) -> Cells:
     """The Cells entry of a finished lane (at loop iteration it)."""
     return Cells(steps=ln.n, cause=ln.cause, S=ln.S, clock=ln.clock,
-                 stable=_stability(cfg, ln, rule, window, target, tol), trials=ln.trials,
+                 stable=stability(cfg, ln, rule, window, target, tol), trials=ln.trials,
                  accepted=ln.accepted, waits=ln.waits, finished=it)
 
 
@@ -446,12 +225,12 @@ def _where(mask, a, b):
 
 
 def _proto_state(model, S):
-    return start_of_step(model.body, model.controller.with_gains(_gains(model, S)), S)
+    return start_of_step(model.body, model.controller.with_gains(step_gains(model, S)), S)
 
 
 def _proto(model, S):
-    """A lane with every field of the right type (values overwritten by `_fresh`)."""
-    U = _gains(model, S)
+    """A lane with every field of the right type (values overwritten by `fresh`)."""
+    U = step_gains(model, S)
     q, z = start_of_step(model.body, model.controller.with_gains(U), S)
     zero = jnp.zeros_like(q.y)
     i0 = jnp.zeros((), int)

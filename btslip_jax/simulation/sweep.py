@@ -49,8 +49,6 @@ Shapes: ``inputs: PyTree[Array["N ..."]]``;
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
 import sys
@@ -63,12 +61,25 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-MANIFEST = "manifest.json"
-MANIFEST_VERSION = 1
-PROBE_CELLS_PER_DEVICE = 32
-MAX_CELLS_PER_DEVICE = 8192
-MEMORY_FRACTION = 0.5
-FALLBACK_BYTES_PER_CELL = 1 << 20
+from btslip_jax.simulation.checkpoint import (
+    MANIFEST_VERSION,
+    canonical_meta,
+    check_chunk,
+    describe_mismatch,
+    fingerprint,
+    hash_inputs,
+    load_chunk,
+    read_manifest,
+    save_chunk,
+    write_manifest,
+)
+from btslip_jax.simulation.memory import (
+    PROBE_CELLS_PER_DEVICE,
+    available_bytes_per_device,
+    choose_chunk_size,
+    fallback_bytes_per_cell,
+    memory_bytes_per_cell,
+)
 
 PyTree = Any
 
@@ -112,62 +123,6 @@ def pad_rows(x: np.ndarray, size: int, value=None) -> np.ndarray:
     return np.concatenate([x, fill], axis=0)
 
 
-def canonical_meta(meta: dict | None) -> dict:
-    """JSON round-trip of ``meta`` (sorted keys); raises TypeError if not JSON-serializable."""
-    if meta is None:
-        return {}
-    if not isinstance(meta, dict):
-        raise TypeError(f"sweep: meta must be a dict, got {type(meta).__name__}")
-    return json.loads(json.dumps(meta, sort_keys=True))
-
-
-def hash_inputs(leaves: list[np.ndarray], treedef: Any) -> str:
-    """sha256 over the input tree structure, dtypes, shapes and bytes."""
-    h = hashlib.sha256(str(treedef).encode())
-    for x in leaves:
-        h.update(f"|{x.dtype.str}|{x.shape}|".encode())
-        h.update(np.ascontiguousarray(x).tobytes())
-    return h.hexdigest()
-
-
-def fingerprint(meta_c: dict, inputs_sha: str, chunk_size: int) -> str:
-    """sha256 of meta JSON + inputs hash + chunk size."""
-    payload = json.dumps(meta_c, sort_keys=True) + "\n" + inputs_sha + "\n" + str(chunk_size)
-    return hashlib.sha256(payload.encode()).hexdigest()
-
-
-def diff_meta(old: dict, new: dict) -> list[str]:
-    """Sorted keys whose values differ (or exist on one side only)."""
-    return sorted(k for k in set(old) | set(new) if old.get(k, _MISSING) != new.get(k, _MISSING))
-
-
-_MISSING = object()
-
-
-def describe_mismatch(
-    stored: dict, meta_c: dict, inputs_sha: str, n_cells: int, chunk_size: int
-) -> list[str]:
-    """Human-readable reasons why a stored manifest does not match this sweep."""
-    reasons = []
-    keys = diff_meta(stored.get("meta", {}), meta_c)
-    if keys:
-        old, new = stored.get("meta", {}), meta_c
-        shown = ", ".join(
-            f"{k!r}: stored {old.get(k, '<absent>')!r} vs now {new.get(k, '<absent>')!r}"
-            for k in keys[:5]
-        )
-        more = f" (+{len(keys) - 5} more)" if len(keys) > 5 else ""
-        reasons.append(f"meta keys differ: {keys} ({shown}{more})")
-    if stored.get("inputs_sha256") != inputs_sha:
-        reasons.append(
-            "grid/inputs differ (sha256 of input arrays, shapes, dtypes or tree structure; "
-            f"stored N={stored.get('n_cells')}, now N={n_cells})"
-        )
-    if stored.get("chunk_size") != chunk_size:
-        reasons.append(f"chunk size differs: stored {stored.get('chunk_size')} vs now {chunk_size}")
-    return reasons
-
-
 def format_seconds(s: float) -> str:
     if not math.isfinite(s):
         return "?"
@@ -186,65 +141,6 @@ def format_progress(ev: dict) -> str:
         f"{ev['cells_per_s']:.3g} cells/s, ETA {format_seconds(ev['eta_s'])}, "
         f"resumed {ev['resumed_chunks']} chunks"
     )
-
-
-def host_available_bytes() -> int:
-    """MemAvailable from /proc/meminfo, else free pages via os.sysconf, else 2 GiB."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return 2 << 30
-
-
-def available_bytes_per_device(devices: list) -> int:
-    """Free memory per device: accelerator memory_stats if reported, else host share."""
-    local = [d for d in devices if d.process_index == jax.process_index()] or devices
-    free = []
-    for d in local:
-        try:
-            stats = d.memory_stats()
-        except Exception:  # backends without memory stats
-            stats = None
-        if stats and "bytes_limit" in stats:
-            free.append(int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0)))
-    if len(free) == len(local):
-        return min(free)
-    return host_available_bytes() // len(local)
-
-
-def choose_chunk_size(
-    n_cells: int, n_devices: int, bytes_per_cell: float, avail_per_device: int
-) -> int:
-    """Memory rule (see module docstring); result is a multiple of ``n_devices``."""
-    per_dev = int(MEMORY_FRACTION * avail_per_device // max(bytes_per_cell, 1.0))
-    per_dev = min(max(per_dev, 1), MAX_CELLS_PER_DEVICE)
-    return min(n_devices * per_dev, _round_up(n_cells, n_devices))
-
-
-def memory_bytes_per_cell(compiled: Any, cells_per_device: int) -> float | None:
-    """Per-device bytes per cell from compiled memory analysis, or None if unavailable."""
-    try:
-        m = compiled.memory_analysis()
-        total = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
-    except Exception:  # not all backends implement it
-        return None
-    return total / cells_per_device if total > 0 else None
-
-
-def fallback_bytes_per_cell(in_structs: PyTree, out_structs: PyTree, batch: int) -> float:
-    """Conservative guess: max(1 MiB, 64 x (input + output bytes of one cell))."""
-    nbytes = sum(
-        math.prod(s.shape) * np.dtype(s.dtype).itemsize
-        for s in jax.tree_util.tree_leaves((in_structs, out_structs))
-    )
-    return max(float(FALLBACK_BYTES_PER_CELL), 64.0 * nbytes / batch)
 
 
 # --------------------------------------------------------------------------- device helpers
@@ -320,64 +216,6 @@ def run_chunk(
     ]
     out = compiled(jax.tree_util.tree_unflatten(in_tree, xs))
     return [fetch(y)[: stop - start] for y in jax.tree_util.tree_leaves(out)]
-
-
-# --------------------------------------------------------------------------- checkpoint I/O
-
-
-def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, mode) as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def chunk_path(directory: Path, i: int) -> Path:
-    return directory / f"chunk_{i:06d}.npz"
-
-
-def save_chunk(directory: Path, i: int, out_leaves: list[np.ndarray]) -> None:
-    arrays = {f"leaf_{k}": x for k, x in enumerate(out_leaves)}
-    _atomic_write(chunk_path(directory, i), lambda f: np.savez(f, **arrays))
-
-
-def load_chunk(directory: Path, i: int) -> list[np.ndarray] | None:
-    """Leaves of a finished chunk, or None if absent/unreadable."""
-    p = chunk_path(directory, i)
-    if not p.exists():
-        return None
-    try:
-        with np.load(p) as z:
-            return [z[f"leaf_{k}"] for k in range(len(z.files))]
-    except (OSError, ValueError, EOFError, KeyError) as e:
-        print(f"sweep: ignoring unreadable checkpoint {p} ({e}); recomputing", file=sys.stderr)
-        return None
-
-
-def read_manifest(directory: Path) -> dict | None:
-    p = directory / MANIFEST
-    if not p.exists():
-        return None
-    with open(p) as f:
-        return json.load(f)
-
-
-def write_manifest(directory: Path, manifest: dict) -> None:
-    text = json.dumps(manifest, indent=2, sort_keys=True)
-    _atomic_write(directory / MANIFEST, lambda f: f.write(text), mode="w")
-
-
-def check_chunk(i: int, got: list[np.ndarray], out_leaves_info: list, rows: int) -> None:
-    """Raise if a stored chunk does not match fn's output structure."""
-    want = [((rows, *s.shape[1:]), np.dtype(s.dtype)) for s in out_leaves_info]
-    have = [(x.shape, x.dtype) for x in got]
-    if want != have:
-        raise ValueError(
-            f"sweep: checkpoint chunk {i} holds outputs {have} but fn now returns {want}; fn "
-            "changed without a change in `meta`? Use a fresh checkpoint directory."
-        )
 
 
 # --------------------------------------------------------------------------- driver

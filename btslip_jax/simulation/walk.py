@@ -6,10 +6,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from btslip_jax.constants import RULES
 from btslip_jax.simulation.step import StepInfo, check_section_state, default_clock, step
 from btslip_jax.simulation.trajectory import Trajectory, sample_step
-
-RULES = ("settled", "final", "every", "survive")
 
 
 class Walk(NamedTuple):
@@ -36,7 +35,7 @@ class Walk(NamedTuple):
 
 
 def is_stable(speeds, n_steps, steps, rule="settled", target=1.0, band=0.05, window=10):
-    """The paper's step-to-fall rule in MODEL.md's readings.
+    """The paper's step-to-fall rule in the readings of docs/conventions.md.
 
     speeds: Float[steps+1] mid-stance speeds (m/s); n_steps: steps completed of `steps`.
     settled: no failure, and over the last `window` steps no step-to-step speed change above
@@ -74,7 +73,7 @@ def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None,
     pushes = jnp.full((steps,), jnp.nan) if pushes is None else jnp.asarray(pushes, float)
     clock0 = default_clock(model) if clock is None else jnp.asarray(clock, float)
 
-    def body(carry, xs):
+    def one_step(carry, xs):
         S, clk, alive, t, x, cause = carry
         k, push = xs
         U = model.controller.gains() if model.policy is None else model.policy(S)
@@ -89,7 +88,7 @@ def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None,
 
     init = (S0, clock0, jnp.asarray(True), jnp.zeros(()), jnp.zeros(()), jnp.asarray(0))
     (S_end, clock_end, alive, _, _, cause), outs = jax.lax.scan(
-        body, init, (jnp.arange(steps), pushes))
+        one_step, init, (jnp.arange(steps), pushes))
     S_hist = jnp.concatenate([S0[None], outs[0]])
     n_steps = jnp.sum(outs[4])
     traj = None
