@@ -15,7 +15,8 @@ import numpy as np
 import btslip_jax as bj
 from btslip_jax.analysis.adaptive import with_lqr
 from btslip_jax.analysis.gait import find_gait
-from btslip_jax.analysis.pivot import plot_vpp, vpp
+from btslip_jax.analysis.pivot import vpp
+from btslip_jax.app.figures import fig9_vpp
 
 RESULTS = Path(__file__).resolve().parent / "results"
 NMF_S0 = [1.0237, 1.0901, 0.001, 1.5716, 0.0303]
@@ -66,7 +67,7 @@ def main():
         "runtime_s": round(time.time() - t0, 1),
     }
     (RESULTS / "vpp.json").write_text(json.dumps({"meta": meta, **out}, indent=2))
-    plot_vpp(results, RESULTS / "fig9_vpp.png")
+    fig9_vpp(results, RESULTS / "fig9_vpp.png")
     print(f"saved {RESULTS / 'vpp.json'} and {RESULTS / 'fig9_vpp.png'} "
           f"({time.time() - t0:.0f} s)")
 

@@ -13,9 +13,9 @@ import pytest
 from btslip_jax import fmch
 from btslip_jax.analysis.perturb import rotate_trunk
 from btslip_jax.app import cli
+from btslip_jax.constants import CAUSES, DEG
 from btslip_jax.mechanics.body import Body
-from btslip_jax.simulation.dynamics import CAUSES, section_to_state
-from btslip_jax.simulation.walk import RULES
+from btslip_jax.simulation.dynamics import section_to_state
 
 GAIT_KEYS = {"xd", "y", "yd", "phi", "phid", "multipliers", "multiplier_moduli", "step_time",
              "step_length", "duty_factor", "com_excursion", "speed", "residual"}
@@ -91,7 +91,7 @@ def parse(run):
 def test_gait_json_matches_library(runs):
     g, ref = parse(runs["gait"]), runs["ref"]["gait"]
     assert GAIT_KEYS <= set(g)
-    deg = np.array([1, 1, 1, 1 / cli.DEG, 1 / cli.DEG])
+    deg = np.array([1, 1, 1, 1 / DEG, 1 / DEG])
     want = np.asarray(ref["S"]) * deg  # phi, phid in deg and deg/s
     got = np.array([g[k] for k in ("xd", "y", "yd", "phi", "phid")])
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
@@ -171,7 +171,6 @@ def test_registry_lazy_command_and_printer(capsys, monkeypatch):
     cmd = cli.Command("echo", "echo", lambda p: p.add_argument("--x", type=float),
                       "json:loads")  # "module:function", resolved when run
     assert cli.resolve(cmd.run) is json.loads
-    assert cli.RULES == RULES
     cli.emit({"a": np.float64(1.5), "b": [np.nan, 2], "ok": np.bool_(True)}, as_json=True)
     assert json.loads(capsys.readouterr().out) == {"a": 1.5, "b": [None, 2], "ok": True}
     cli.emit({"phi": 90.0, "stable": False}, units={"phi": "deg"})

@@ -21,10 +21,8 @@ import numpy as np
 
 from btslip_jax.simulation.walk import walk_jit
 
-FIG9_PATH = "experiments/results/fig9_vpp.png"
 
-
-class VPP(NamedTuple):
+class PivotFit(NamedTuple):
     """The VPP of one stride and the force lines it was fitted to (n samples kept).
 
     point: Float[2] least-squares intersection in the trunk frame (x' forward, y' along the
@@ -183,7 +181,7 @@ def vpp(model, gait, samples=60, *, weighted=True, min_force=0.05):
     point, spread, max_dist, d = intersect(lines["origins"], lines["directions"], wts)
     lw = lines["leg_dt"] * (np.linalg.norm(lines["leg_grf"], axis=1) if weighted else 1.0)
     leg_point, leg_spread, _, _ = intersect(lines["leg_origins"], lines["leg_grf"], lw / lw.sum())
-    return VPP(
+    return PivotFit(
         point=point,
         height=float(point[1]),
         spread=spread,
@@ -205,94 +203,3 @@ def vpp(model, gait, samples=60, *, weighted=True, min_force=0.05):
         leg=lines["leg"],
         leg_double=lines["leg_double"],
     )
-
-
-def _evenly(t, n):
-    """Indices (unique, ascending) of the samples of sorted times t nearest to n even times."""
-    t = np.asarray(t)
-    if len(t) == 0:
-        return np.zeros(0, int)
-    grid = np.linspace(t[0], t[-1], n)
-    i = np.searchsorted(t, grid).clip(1, len(t) - 1)
-    i -= (grid - t[i - 1]) < (t[i] - grid)
-    return np.unique(i)
-
-
-def plot_vpp(results, path=FIG9_PATH, *, forces="legs", r_h=0.1, mg=80 * 9.81, arrows=24,
-             titles=None):
-    """Fig. 9: GRF vectors in the trunk frame, one panel per model; saves a PNG at `path`.
-
-    results: dict name -> VPP. forces: "legs" draws each stance leg's GRF from its own foot
-    (as in the paper's figure), "total" the total GRF from its point of application (foot or
-    CoP; the lines the VPP is fitted to); single support blue, double support orange. About
-    `arrows` vectors per leg (or in all), evenly spaced in time over the stride, at 1 m per
-    body weight `mg` (N);
-    faint grey lines extend the fitted total-force lines. Marks: VPP (red circle), CoM (green
-    circle, the origin), hip (black square at (0, -r_h), m) and a schematic trunk outline (not
-    to the model's mass distribution). titles: optional dict name -> panel title. Returns path.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle, FancyBboxPatch
-
-    if forces not in ("legs", "total"):
-        raise ValueError(f"forces must be 'legs' or 'total', got {forces!r}")
-    names = list(results)
-    fig, axes = plt.subplots(1, len(names), figsize=(2.8 * len(names) + 0.5, 6.6), squeeze=False,
-                             sharey=True)
-    colors = ("tab:blue", "tab:orange")
-    for k, (ax, name) in enumerate(zip(axes[0], names, strict=True)):
-        v = results[name]
-        for i in _evenly(v.t, 60):  # the fitted lines of action, extended past the VPP
-            o, u = v.origins[i], v.directions[i]
-            ax.plot(*np.stack([o, o + 1.55 * u]).T, color="0.55", lw=0.5, alpha=0.45, zorder=1)
-        if forces == "legs":
-            idx = np.concatenate([j[_evenly(v.leg_t[j], arrows)]
-                                  for j in (np.flatnonzero(v.leg == leg) for leg in (0, 1))])
-            origins, grf, double = v.leg_origins[idx], v.leg_grf[idx], v.leg_double[idx]
-        else:
-            idx = _evenly(v.t, arrows)
-            origins, grf, double = v.origins[idx], v.grf[idx], v.double[idx]
-        for o, f, dbl in zip(origins, grf / mg, double, strict=True):
-            ax.annotate("", xy=o + f, xytext=o, zorder=3,
-                        arrowprops=dict(arrowstyle="-|>", lw=1.0, mutation_scale=8,
-                                        color=colors[int(dbl)], alpha=0.9, shrinkA=0,
-                                        shrinkB=0))
-        ax.add_patch(FancyBboxPatch((-0.11, -r_h), 0.22, 0.72, zorder=2,
-                                    boxstyle="round,pad=0,rounding_size=0.05", fill=False,
-                                    ec="0.2", lw=1.6))
-        ax.plot(0, -r_h, "ks", ms=6, zorder=6)
-        ax.add_patch(Circle((0, 0), 0.03, fc="tab:green", ec="k", zorder=7))
-        ax.add_patch(Circle(tuple(v.point), 0.03, fc="tab:red", ec="k", zorder=8))
-        ax.set_aspect("equal")
-        ax.set_xlim(-0.4, 0.4)
-        ax.set_ylim(-1.15, 0.75)
-        ax.grid(alpha=0.3)
-        ax.set_xlabel("x' (forward), m")
-        if k == 0:
-            ax.set_ylabel("y' (along the trunk), m")
-        title = (titles or {}).get(name, name)
-        ax.set_title(f"({chr(97 + k)}) {title}\nVPP {v.height * 100:.1f} cm above CoM\n"
-                     f"spread {v.spread * 1000:.2g} mm (RMS)", fontsize=10)
-    if forces == "legs":
-        labels = ("leg GRF, single support", "leg GRFs, double support")
-    else:
-        labels = ("total GRF, single support", "total GRF, double support (from CoP)")
-    handles = [plt.Line2D([], [], color=c, lw=2, label=lab)
-               for c, lab in zip(colors, labels, strict=True)]
-    handles += [
-        plt.Line2D([], [], color="0.55", lw=1, label="fitted line of action"),
-        plt.Line2D([], [], marker="o", ls="", mfc="tab:red", mec="k", ms=9, label="VPP"),
-        plt.Line2D([], [], marker="o", ls="", mfc="tab:green", mec="k", ms=9, label="CoM"),
-        plt.Line2D([], [], marker="s", ls="", color="k", ms=6, label="hip"),
-    ]
-    fig.legend(handles=handles, loc="lower center", ncol=2, frameon=False, fontsize=9,
-               columnspacing=1.2, handlelength=1.6)
-    fig.suptitle("GRFs in the trunk frame over one stride\n(origin CoM, y' along the trunk;"
-                 " arrow length 1 m = body weight)", fontsize=10)
-    fig.tight_layout(rect=(0, 0.11, 1, 1))
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
-    return path

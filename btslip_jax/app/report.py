@@ -3,6 +3,7 @@
 import json
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -168,9 +169,9 @@ def make_figures(out, raw):
         figures.fig8_basin(b, out / "fig8_basin.png")
         made.append("fig8_basin.png")
     if v:
-        from btslip_jax.analysis.pivot import VPP, plot_vpp
-
-        plot_vpp({n: VPP(**d) for n, d in v.items()}, out / "fig9_vpp.png")
+        fits = {n: SimpleNamespace(**{k: np.asarray(x) for k, x in d.items()})
+                for n, d in v.items()}
+        figures.fig9_vpp(fits, out / "fig9_vpp.png")
         made.append("fig9_vpp.png")
     return made
 

@@ -9,7 +9,6 @@ rebuilds every figure and out/report.md (claims table) from the raw files alone.
 import functools
 import hashlib
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -17,11 +16,11 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from btslip_jax import __version__
 from btslip_jax.app.report import report
 from btslip_jax.app.results import save_raw
-
-DEG = math.pi / 180.0
-VERSION = "0.1.0"
+from btslip_jax.constants import DEG
+from btslip_jax.mechanics.model import build_model
 
 PRESETS = {
     "quick": {"grid": "coarse", "strides": 12, "samples": 20, "basin_steps": 50,
@@ -44,15 +43,11 @@ class Context:
 
     @functools.cached_property
     def fmch(self):
-        from btslip_jax import fmch
-
-        return fmch()
+        return build_model("fmch")
 
     @functools.cached_property
     def nmf(self):
-        from btslip_jax import nmf
-
-        return nmf()
+        return build_model("nmf")
 
     @functools.cached_property
     def fmch_gait(self):
@@ -135,14 +130,16 @@ def exp_gaits(ctx, cfg):
 
 
 def torque_comparison(fmch_model, model, tr, t0, toe):
-    """nmF torque over one stance of leg 1 against the FMCH law on the same motion."""
+    """nmF torque over one stance of leg 1 against the FMCH law (`FMCH.torque`, eq. 2.15) on
+    the same motion."""
+    from btslip_jax.mechanics.body import BodyState
+    from btslip_jax.mechanics.controllers import NO_STATE
+    from btslip_jax.mechanics.legs import leg
+
     sel = (tr.t >= t0) & (tr.t <= toe) & (tr.contact[:, 1] > 0)
-    body, c = model.body, fmch_model.controller
-    x_h = tr.q[sel, 0] - body.r_h * np.cos(tr.q[sel, 2])
-    y_h = tr.q[sel, 1] - body.r_h * np.sin(tr.q[sel, 2])
-    l = np.hypot(x_h - tr.foot[sel, 1], y_h)
-    F_s = float(body.k) * (float(body.L0) - l)
-    tau_f = float(c.G) * F_s * (float(c.phi_h0) - tr.phi_h[sel, 1])
+    q = BodyState(*(tr.q[sel, i] for i in range(6)))
+    lg = leg(model.body, q, tr.foot[sel, 1])
+    tau_f = np.asarray(fmch_model.controller.torque(lg, NO_STATE, 0.0))
     tau_n = tr.tau[sel, 1]
     return {"pct": (tr.t[sel] - t0) / (toe - t0) * 100, "tau_nmf": tau_n, "tau_fmch": tau_f,
             "corr": float(np.corrcoef(tau_n, tau_f)[0, 1]),
@@ -215,7 +212,7 @@ EXPERIMENTS = {"gaits": exp_gaits, "push": exp_push, "qr": exp_qr, "basin": exp_
 
 
 def cache_key(name, cfg):
-    payload = json.dumps({"experiment": name, "cfg": cfg, "version": VERSION}, sort_keys=True)
+    payload = json.dumps({"experiment": name, "cfg": cfg, "version": __version__}, sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -243,7 +240,7 @@ def reproduce(out, preset="quick", only=None):
         wall = time.perf_counter() - t0
         timings[name] = wall
         save_raw(raw, name, data, {"key": key, "preset": preset, "cfg": cfg, "wall_s": wall,
-                                   "version": VERSION})
+                                   "version": __version__})
         log(f"{name}: done in {wall:.0f} s")
     path = report(out)
     return path, timings
