@@ -1,6 +1,6 @@
 """Independent scipy reference of the BTSLIP walker (FMCH, nmF, zero torque).
 
-Written from ``shared/spec/MODEL.md`` (the convention) and Davoodi et al. 2019, eqs. 2.1-2.16,
+Written from docs/conventions.md (the conventions) and Davoodi et al. 2019, eqs. 2.1-2.16,
 Tables 2 and 3, without looking at ``btslip_jax``. Plain numpy/math plus
 ``scipy.integrate.solve_ivp`` (DOP853, terminal events with direction), so the test suite can
 compare the JAX simulator against something that shares none of its code.
@@ -25,7 +25,7 @@ from scipy.integrate import solve_ivp
 DEFAULTS = {
     # body, Table 2
     "m": 80.0, "J": 4.6, "r_h": 0.1, "L0": 1.0, "g": 9.81, "mu": 0.34, "k_N": 40.0,
-    # FMCH (MODEL.md defaults)
+    # FMCH (the package's defaults)
     "G": 0.26, "phi_h0": math.pi,
     # nmF, Table 3 (same for RF and HAM unless named per muscle)
     "L_mtu0": 0.11, "phi_ref_RF": 3.291, "phi_ref_HAM": 3.246, "r0": 0.1, "F_max": 2000.0,

@@ -58,3 +58,12 @@ def test_resume_identical_and_mismatch_refused(coarse):
 def test_states_overload_validates():
     with pytest.raises(ValueError, match="S0"):
         sweep_states(MODEL, np.zeros((3, 4)))
+
+
+def test_save_load_roundtrip(coarse, tmp_path):
+    b = coarse[0]
+    c = bj.load_basin(bj.save_basin(b, tmp_path / "fmch_coarse"))
+    for f in ("phi", "phid", "stable", "steps", "cause", "final_speed"):
+        np.testing.assert_array_equal(getattr(c, f), getattr(b, f))
+    assert (c.area, c.fraction) == (b.area, b.fraction) and b.area > 0
+    assert c.meta["rule"] == b.meta["rule"] and c.meta["gait_S"] == b.meta["gait_S"]

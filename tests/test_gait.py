@@ -74,7 +74,7 @@ def test_gait_multipliers(gait):
     near_one = np.abs(mult - 1.0) < 1e-6
     assert near_one.sum() == 1, mult  # the neutral speed direction
     assert np.all(np.abs(mult[~near_one]) < 1.0), mult
-    # MODEL.md, from an independent implementation: "multipliers about 0.67, 0.96 and one at 1"
+    # an independent implementation reported "multipliers about 0.67, 0.96 and one at 1"
     moduli = np.sort(np.abs(mult[~near_one]))
     np.testing.assert_allclose(moduli, [0.67, 0.67, 0.96, 0.96], atol=0.03)
 

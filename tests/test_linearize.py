@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import btslip_jax as bj
 from btslip_jax.analysis.adaptive import with_lqr
 from btslip_jax.analysis.linearize import linearize
 from btslip_jax.simulation.step import step_map
@@ -40,3 +41,15 @@ def test_lqr_closed_loop_contracts(nmf_model, nmf_gait):
     dS = jnp.asarray([0.0, 0.0, 0.0, -0.02, -0.1])
     np.testing.assert_allclose(np.asarray(pol(jnp.asarray(g.S) + dS)),
                                np.clip(g.U - K @ np.asarray(dS), 0.1 * g.U, 3 * g.U))
+
+
+def test_adaptive_nmf_weights(nmf_model, nmf_gait):
+    """adaptive_nmf: scalar weights mean multiples of I; the default is Q = R = I."""
+    a = bj.adaptive_nmf(100.0, 1.0, model=nmf_model, gait=nmf_gait)
+    K100 = with_lqr(nmf_model, nmf_gait, 100 * np.eye(5), np.eye(2))[3]
+    K1 = with_lqr(nmf_model, nmf_gait)[3]
+    np.testing.assert_allclose(np.asarray(a.policy.K), K100, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(bj.adaptive_nmf(model=nmf_model, gait=nmf_gait)
+                                          .policy.K), K1, rtol=1e-12)
+    assert np.max(np.abs(K100 - K1)) > 0.1 * np.max(np.abs(K1))  # the weights matter
+    assert a.name == "adaptive_nmf"

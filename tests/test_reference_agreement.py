@@ -1,9 +1,9 @@
 """The JAX step map against the independent scipy reference (tests/reference.py).
 
-Both implement MODEL.md from scratch and share no code; with tight tolerances on both sides
-(JAX Tsit5 rtol 1e-11, reference DOP853 at its defaults rtol 1e-11 / atol 1e-12) their section
-states must agree far below 1e-6. The walks here use `rule="survive"` only to read the states;
-stability is tested elsewhere.
+Both implement docs/conventions.md from scratch and share no code; with tight tolerances on
+both sides (JAX Tsit5 rtol 1e-11, reference DOP853 at its defaults rtol 1e-11 / atol 1e-12)
+their section states must agree far below 1e-6. The walks here use `rule="survive"` only to
+read the states; stability is tested elsewhere.
 """
 
 import math
@@ -22,7 +22,7 @@ N_STEPS = 10
 COMPONENTS = ("xd", "y", "yd", "phi", "phid")
 
 FMCH_STARTS = {
-    # near the FMCH gait at 1 m/s (MODEL.md: mid-stance CoM height 1.0905 m, trunk upright)
+    # near the FMCH gait at 1 m/s (mid-stance CoM height 1.0905 m, trunk upright)
     "upright": (1.0, 1.0905, 0.0, math.pi / 2, 0.015),
     # trunk pitched 5 deg forward and rotating backward: exercises the hip torque
     "trunk_tilted": (1.0, 1.0905, 0.0, math.radians(85.0), 0.2),
@@ -97,7 +97,7 @@ def test_nmf_ten_steps():
 
 
 # Perturbations of the FMCH gait whose new stance leg unloads a few ms before the hip reaches
-# it: by MODEL.md a flight, and the reference (and the package at rtol 1e-11) say so. At the
+# it: by the conventions a flight, and the reference (and the package at rtol 1e-11) say so. At the
 # default rtol 1e-8 the flight and the section fall in one solver step, where diffrax reports
 # the first condition of its event tuple (the section), not the earliest; the step must still
 # be a flight, not a 'successful' step that ends with its stance leg longer than L0.

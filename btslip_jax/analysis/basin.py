@@ -1,6 +1,5 @@
 """Basins of attraction (paper §3.4, Fig. 8): many walks in one vectorized, chunked sweep."""
 
-import math
 import platform
 import time
 from typing import NamedTuple
@@ -11,23 +10,7 @@ import numpy as np
 
 from btslip_jax.analysis.gait import find_gait
 from btslip_jax.analysis.perturb import rotate_trunk
-
-DEG = math.pi / 180.0
-
-
-def paper_grid():
-    """The paper's grid (MODEL.md): phi 60..120 deg by 1 deg (61), phid -200..150 deg/s by
-    0.1 rad/s (62). Returns (phi: Float[61], phid: Float[62]) in rad and rad/s."""
-    phi = np.arange(60, 121) * DEG
-    phid = -200 * DEG + 0.1 * np.arange(62)
-    return phi, phid
-
-
-GRIDS = {
-    "paper": paper_grid,
-    "coarse": lambda: (np.arange(60, 121, 4) * DEG, -200 * DEG + 0.3 * np.arange(21)),
-    "fine": lambda: (np.linspace(60, 120, 601) * DEG, np.linspace(-200, 150, 611) * DEG),
-}
+from btslip_jax.constants import DEG, GRIDS, paper_grid  # noqa: F401 (GRIDS re-exported)
 
 
 class Basin(NamedTuple):
@@ -82,7 +65,7 @@ def basin(model, phi=None, phid=None, steps=50, *, gait=None, rule="settled", ch
     """Basin of attraction over the grid phi x phid (rad, rad/s; default the paper's).
 
     Each cell starts at the model's mid-stance fixed point with the trunk rotated about the hip
-    to phi and its rate set to phid (MODEL.md), and is stable if the `steps`-step walk is
+    to phi and its rate set to phid (docs/conventions.md), and is stable if the `steps`-step walk is
     stable by `rule` with the gait's speed as target.
     """
     dphi, dphid = paper_grid()
@@ -124,7 +107,9 @@ def versions():
     import diffrax
     import equinox
 
-    return {"jax": jax.__version__, "diffrax": diffrax.__version__,
+    from btslip_jax import __version__
+
+    return {"btslip_jax": __version__, "jax": jax.__version__, "diffrax": diffrax.__version__,
             "equinox": equinox.__version__, "numpy": np.__version__,
             "python": platform.python_version(), "machine": platform.platform(),
             "processor": platform.processor(), "devices": [str(d) for d in jax.devices()]}

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 def rotate_trunk(model, S_star, phi, phid):
     """The section state S* with the trunk rotated about the hip to `phi` and its rate set.
 
-    MODEL.md's basin definition (Fig. 8): start at the model's mid-stance fixed point, rotate
-    the trunk about the hip to phi (hip position, leg and CoM velocity kept:
+    The basin start of docs/conventions.md (Fig. 8): start at the model's mid-stance fixed
+    point, rotate the trunk about the hip to phi (hip position, leg and CoM velocity kept:
     y = y_h* + r_h sin(phi), where y_h* = y* - r_h sin(phi*)), set phid.
 
     model: the Model (only body.r_h is read). S_star: Float[5] section state (xd m/s, y m,

@@ -2,7 +2,7 @@
 
 Strides start at touchdowns (paper Fig. 4): starting from the mid-stance fixed point, the
 touchdown of step 2j starts stride j + 1, so the push "at the touchdown that starts the 4th
-stride" (MODEL.md) is applied at the touchdown of step 6.
+stride" (docs/conventions.md) is applied at the touchdown of step 6.
 """
 
 import math
@@ -13,10 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from btslip_jax.analysis.gait import find_gait
+from btslip_jax.constants import DEG
 from btslip_jax.simulation.step import CAUSES
 from btslip_jax.simulation.walk import walk_jit
-
-DEG = math.pi / 180.0
 
 
 class PushResult(NamedTuple):

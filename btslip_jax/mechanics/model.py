@@ -65,7 +65,8 @@ def _make(name, controller, body_kw, solver_kw):
 
 
 def fmch(**overrides) -> Model:
-    """FMCH walker (paper §2.2.2, eq. 2.15) with Table 2 and MODEL.md's G = 0.26, phi_h0 = pi.
+    """FMCH walker (paper §2.2.2, eq. 2.15) with Table 2, G = 0.26 m/rad and phi_h0 = pi
+    (the paper gives neither; docs/conventions.md).
 
     Keyword overrides: any Body field (m, J, r_h, L0, g, mu, k_N), the FMCH fields G (m/rad)
     and phi_h0 (rad), and the Model solver fields (rtol, atol, max_phase_time, max_steps,
@@ -157,7 +158,7 @@ MODELS = {"fmch": fmch, "nmf": nmf, "vpp": vpp_walker}
 """The model factories by name (the command line and the reproduction build models here)."""
 
 
-def build(name, **overrides) -> Model:
+def build_model(name, **overrides) -> Model:
     """The model called `name` (fmch, nmf, vpp) with keyword overrides."""
     if name not in MODELS:
         raise ValueError(f"model must be one of {tuple(MODELS)}, got {name!r}")
