@@ -3,7 +3,8 @@ writes experiments/push_results.md (per-model figures next to the paper's claims
 
 from _common import HERE, run
 
-from btslip_jax.app.report import claims
+from btslip_jax.app.claims import claims
+from btslip_jax.app.report import load_results
 from btslip_jax.app.results import load_raw
 
 
@@ -20,9 +21,10 @@ def table(out):
         lines.append(f"| {name} | {outcome} | {float(r['settle_time']):.2f} | "
                      f"{float(r['fall_time']):.2f} | {r['phi_range'][k:].mean():.2f} | "
                      f"{r['energy'][k:].mean():.2f} | {r['peak_power'][k:].max():.0f} |")
-    lines += ["", "## Claims (paper §3.2-3.3)", "", "| § | claim | paper | ours | verdict |",
-              "|---|---|---|---|---|"]
-    lines += [f"| {' | '.join(r)} |" for r in claims(out / "raw") if r[0] in ("3.2", "3.3")]
+    lines += ["", "## Claims (paper §3.2-3.3)", "",
+              "| § | claim | paper | metric | ours | verdict |", "|---|---|---|---|---|---|"]
+    lines += [f"| {' | '.join(r)} |" for r in claims(load_results(out / "raw"))
+              if r.section in ("3.2", "3.3")]
     (HERE / "push_results.md").write_text("\n".join(lines) + "\n")
 
 

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from btslip_jax.app.report import FIGURES, claims, report
+from btslip_jax.app.claims import THRESHOLDS, claims
+from btslip_jax.app.report import FIGURES, load_results, report
 from btslip_jax.app.results import load_raw, save_raw
 
 pytest.importorskip("matplotlib")
@@ -84,16 +85,16 @@ def test_report_from_fake_results(tmp_path):
     for name in FIGURES:
         assert (tmp_path / name).stat().st_size > 10_000, name
         assert f"]({name})" in text
-    rows = claims(tmp_path / "raw")
+    rows = claims(load_results(tmp_path / "raw"))
     sections = [r[0] for r in rows]
     # every results section of the paper has its rows: 3.1 (4), 3.2 (6), 3.3 (3), 3.4 (3), 4
     for sec, n in {"3.1": 3, "3.2": 6, "3.3": 3, "3.4": 3}.items():
         assert sum(s.startswith(sec) for s in sections) >= n, sec
     assert any(s.startswith("4") for s in sections)
-    assert all(r[4] in ("agree", "differ") for r in rows)
+    assert all(r.verdict in ("agree", "differ") and r.metric for r in rows)
     assert text.count("\n| 3.") + text.count("\n| 4 ") + text.count("\n| 2.") == len(rows)
     # verdicts follow the fake numbers: preflex falls, the basins grow, the VPP is above
-    verdict = {r[1]: r[4] for r in rows}
+    verdict = {r.claim: r.verdict for r in rows}
     assert verdict["preflex falls after the push"] == "agree"
     assert verdict["adaptive nmF has the largest basin"] == "agree"
     assert verdict["nmF basin about twice the FMCH basin"] == "agree"
@@ -102,3 +103,55 @@ def test_report_from_fake_results(tmp_path):
 def test_report_needs_raw(tmp_path):
     with pytest.raises(FileNotFoundError, match="raw"):
         report(tmp_path)
+
+
+def _verdict(results, claim, thresholds=None):
+    (row,) = [r for r in claims(results, thresholds) if r.claim == claim]
+    return row.verdict
+
+
+def _pushes(nmf_settle=1.5, adaptive_settle=1.2):
+    nmf, ada = _push(), _push(scale=0.5)
+    nmf["settle_time"], ada["settle_time"] = nmf_settle, adaptive_settle
+    return {"push": {"fmch": _push(scale=5), "nmf": nmf, "adaptive": ada,
+                     "preflex": _push(fell=True)}}
+
+
+def test_claim_verdicts_flip_at_their_thresholds():
+    settle = "nmF returns to its pattern in under ~2 s"
+    assert THRESHOLDS["nmf_settle_s"] == 2.0
+    assert _verdict(_pushes(1.9), settle) == "agree"
+    assert _verdict(_pushes(2.1), settle) == "differ"
+    assert _verdict(_pushes(1.9), settle, {"nmf_settle_s": 1.5}) == "differ"  # overrides
+    fast = "adaptive nmF settles about as fast, with smaller oscillation"
+    assert _verdict(_pushes(1.0, 1.2), fast) == "agree"  # within 1.25x
+    assert _verdict(_pushes(1.0, 1.3), fast) == "differ"
+
+    def basins(k_nmf):
+        return {"basin": {"fmch": _basin(2), "nmf": _basin(k_nmf), "adaptive": _basin(8)}}
+
+    twice = "nmF basin about twice the FMCH basin"
+    assert [_verdict(basins(k), twice) for k in (2, 4, 5, 7)] == \
+        ["differ", "agree", "agree", "differ"]  # ratios 1, 2, 2.5, 3.5 against [1.5, 3]
+
+    def gaits(excursion, corr):
+        torque = {"pct": np.linspace(0, 100, 5), "tau_nmf": np.ones(5), "tau_fmch": np.ones(5),
+                  "corr": corr, "rms": 0.0}
+        s = _stride()
+        s["com_excursion"] = excursion
+        return {"gaits": {"fmch": s, "nmf": s, "torque": torque}}
+
+    com = "CoM vertical displacement about 5 cm"
+    assert [_verdict(gaits(e, 0.9), com) for e in (0.034, 0.036, 0.064, 0.066)] == \
+        ["differ", "agree", "agree", "differ"]
+    same = "nmF realizes the FMCH hip torque (same pattern)"
+    assert [_verdict(gaits(0.05, c), same) for c in (0.79, 0.81)] == ["differ", "agree"]
+
+
+def test_humps_count_each_sample_once():
+    from btslip_jax.app.claims import humps
+
+    t = np.linspace(0, 1, 101)
+    y = np.sin(2 * np.pi * t) ** 2  # two maxima over the stride
+    tt, yy = np.repeat(t, 2), np.repeat(y, 2)  # every sample duplicated (phase boundaries)
+    assert humps(t, y) == 2 and humps(tt, yy) == 2

@@ -13,25 +13,27 @@ import sys
 import time
 from pathlib import Path
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
 from btslip_jax import __version__
 from btslip_jax.app.report import report
 from btslip_jax.app.results import save_raw
-from btslip_jax.constants import DEG
+from btslip_jax.constants import DEG, RULES
 from btslip_jax.mechanics.model import build_model
 
 PRESETS = {
-    "quick": {"grid": "coarse", "strides": 12, "samples": 20, "basin_steps": 50,
+    "quick": {"grid": "coarse", "strides": 29, "samples": 20, "basin_steps": 50,
               "basin_rtol": 1e-6, "basin_atol": 1e-8},
-    "paper": {"grid": "paper", "strides": 20, "samples": 30, "basin_steps": 50,
+    "paper": {"grid": "paper", "strides": 29, "samples": 30, "basin_steps": 50,
               "basin_rtol": 1e-6, "basin_atol": 1e-8},
 }
-"""quick: the coarse basin grid (16 x 21 cells instead of 61 x 62) and 12 strides of push
-recovery instead of 20; paper: the paper's grids and 20 strides. Basins use rtol 1e-6 (on 1024
-paper-grid FMCH cells no cell changes its verdict against rtol 1e-8); everything else runs at
-the models' default rtol 1e-8."""
+"""quick: the coarse basin grid (16 x 21 cells instead of 61 x 62); paper: the paper's grid.
+Both push at the touchdown of stride 4 and walk 29 strides (52 steps after the push). Basins
+use rtol 1e-6 (on 1024 paper-grid FMCH cells no cell changes its verdict against rtol 1e-8),
+under each of the four stability rules; everything else runs at the models' default rtol
+1e-8."""
 
 
 def log(msg):
@@ -77,19 +79,37 @@ class Context:
         log("recording the nmF activations for preflex")
         return preflex(self.nmf, self.nmf_gait)
 
+    @functools.cached_property
+    def G_fit(self):
+        """G (m/rad) of the FMCH law fitted to the nmF torque over one stance, least squares."""
+        _, (tr, t0, toe) = stride_profile(self.nmf, self.nmf_gait, 60)
+        return torque_comparison(self.fmch, self.nmf, tr, t0, toe)["G_fit"]
+
+    @functools.cached_property
+    def fmch_fit(self):
+        return build_model("fmch", G=self.G_fit)
+
+    @functools.cached_property
+    def fmch_fit_gait(self):
+        from btslip_jax.analysis.gait import find_gait
+
+        log(f"finding the gait of FMCH with the fitted G = {self.G_fit:.3f} m/rad")
+        return find_gait(self.fmch_fit, 1.0)
+
     def model(self, name):
-        """fmch, nmf, adaptive (LQR with Q = R = I) or preflex."""
+        """fmch, fmch_fit (G fitted to nmF), nmf, adaptive (LQR, Q = R = I) or preflex."""
         return self.adaptive() if name == "adaptive" else getattr(self, name)
 
     def gait(self, name):
-        return self.fmch_gait if name == "fmch" else self.nmf_gait
+        return {"fmch": self.fmch_gait, "fmch_fit": self.fmch_fit_gait}.get(name, self.nmf_gait)
 
 
 # ---- experiments: each returns a nested dict of numpy arrays and scalars -------------------
 
 
 def stride_profile(model, gait, samples):
-    """One stride from a touchdown to the next of the same leg: Fig. 4's series."""
+    """One stride of leg 1, from its touchdown to its next (Fig. 4): CoM height change, that
+    leg's hip torque and GRF (per body weight), its take-off marked."""
     import jax
 
     from btslip_jax.simulation.walk import walk_jit
@@ -106,7 +126,7 @@ def stride_profile(model, gait, samples):
     return {
         "pct": (t - t0) / (t1 - t0) * 100, "toe_off_pct": (toe - t0) / (t1 - t0) * 100,
         "dy": tr.q[sel, 1] - tr.q[sel, 1][0], "tau_bw": tr.tau[sel, 1] / bw,
-        "grf_x_bw": tr.grf[sel, :, 0].sum(1) / bw, "grf_y_bw": tr.grf[sel, :, 1].sum(1) / bw,
+        "grf_x_bw": tr.grf[sel, 1, 0] / bw, "grf_y_bw": tr.grf[sel, 1, 1] / bw,
     }, (tr, t0, toe)
 
 
@@ -141,7 +161,11 @@ def torque_comparison(fmch_model, model, tr, t0, toe):
     lg = leg(model.body, q, tr.foot[sel, 1])
     tau_f = np.asarray(fmch_model.controller.torque(lg, NO_STATE, 0.0))
     tau_n = tr.tau[sel, 1]
+    unit = np.asarray(eqx.tree_at(lambda c: c.G, fmch_model.controller, 1.0).torque(
+        lg, NO_STATE, 0.0))  # F_s (phi_h0 - phi_h): the FMCH law per unit G
+    G_fit = float(unit @ tau_n / (unit @ unit))  # least squares
     return {"pct": (tr.t[sel] - t0) / (toe - t0) * 100, "tau_nmf": tau_n, "tau_fmch": tau_f,
+            "G_fit": G_fit, "rms_fit": float(np.sqrt(np.mean((tau_n - G_fit * unit) ** 2))),
             "corr": float(np.corrcoef(tau_n, tau_f)[0, 1]),
             "rms": float(np.sqrt(np.mean((tau_n - tau_f) ** 2)))}
 
@@ -159,7 +183,7 @@ def exp_push(ctx, cfg):
     from btslip_jax.analysis.push import push
 
     out = {}
-    for name in ("fmch", "nmf", "adaptive", "preflex"):
+    for name in ("fmch", "fmch_fit", "nmf", "adaptive", "preflex"):
         log(f"push: {name}")
         r = push(ctx.model(name), ctx.gait(name), strides=cfg["strides"], samples=cfg["samples"])
         out[name] = push_dict(r, 4)
@@ -190,10 +214,15 @@ def exp_basin(ctx, cfg):
     for name in ("fmch", "nmf", "adaptive"):
         model = replace(ctx.model(name), rtol=cfg["basin_rtol"], atol=cfg["basin_atol"])
         log(f"basin: {name} on the {cfg['grid']} grid ({phi.size} x {phid.size} cells)")
-        b = basin(model, phi, phid, cfg["basin_steps"], gait=ctx.gait(name))
+        by_rule = {}
+        for rule in RULES:
+            b = basin(model, phi, phid, cfg["basin_steps"], gait=ctx.gait(name), rule=rule)
+            by_rule[rule] = b
+        b = by_rule["settled"]
         out[name] = {"phi_deg": phi / DEG, "phid_deg_s": phid / DEG, "stable": b.stable,
                      "steps": b.steps, "cause": b.cause, "final_speed": b.final_speed,
-                     "area": b.area, "fraction": b.fraction, "wall_s": b.meta["wall_s"]}
+                     "area": b.area, "fraction": b.fraction, "wall_s": b.meta["wall_s"],
+                     "area_by_rule": {r: x.area for r, x in by_rule.items()}}
     return out
 
 
