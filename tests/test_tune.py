@@ -9,8 +9,9 @@ atol 1e-11). Integration noise ~1e-10 / H = 1e-6; truncation ~H^2: for the robus
 surrogate the relative error is 3e-4 at h = 1e-3, 2e-5 at 3e-4, 2e-7 at 1e-4, 1e-5 at 3e-5
 (noise). Required agreement: 1e-4 relative (norm of the gradient difference).
 All on quasi-static nmF (nmf(dynamics=False), ~10x cheaper than with activation dynamics).
-The cold jit compile of each objective takes 1-5 min on a small CPU machine; the fast tests
-share one compile (robustness, 4 pushes, 2 steps); the other objectives are marked slow.
+The cold jit compile of each objective takes 1-5 min on a small CPU machine, so every gradient
+test is marked slow (`pytest -m slow`); the default suite keeps the parametrisation and CLI
+tests, and the implicit derivative of the fixed point is tested in test_fixed_point.py.
 Sat's corners are rounded (stim_smooth 1e-3) so that second derivatives (the multipliers'
 gradient) are accurate: see docs/tuning.md.
 """
@@ -122,7 +123,7 @@ def test_cli_parses_tune():
     assert args._command.name == "tune"
 
 
-# ---- robustness (fast: one compile shared by both tests) -------------------------------------
+# ---- robustness (one compile, about 3 min, shared by both tests) ------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -133,6 +134,7 @@ def robust():
     return obj, theta, v, g, aux
 
 
+@pytest.mark.slow
 def test_robustness_gradient_matches_central_differences(robust):
     obj, theta, v, g, aux = robust
     assert 0.05 < v < 0.95  # mid-range surrogate: sizeable gradients
@@ -141,6 +143,7 @@ def test_robustness_gradient_matches_central_differences(robust):
     assert relerr(g, g_fd) < GRAD_RTOL, (g, g_fd)
 
 
+@pytest.mark.slow
 def test_tune_improves_robustness(robust):
     obj, _, v0, _, _ = robust
     _, h = T.tune(tight(), "robustness", steps=2, optimizer=optax.adam(2e-2), progress=False,
