@@ -155,3 +155,11 @@ def test_humps_count_each_sample_once():
     y = np.sin(2 * np.pi * t) ** 2  # two maxima over the stride
     tt, yy = np.repeat(t, 2), np.repeat(y, 2)  # every sample duplicated (phase boundaries)
     assert humps(t, y) == 2 and humps(tt, yy) == 2
+
+
+def test_excess_energy_over_the_baseline():
+    from btslip_jax.app.claims import excess_energy
+
+    r = {"energy": np.array([10.0, 11.0, 9.0, 14.0, 12.0, 11.0, 10.0]), "push_stride": 4}
+    assert excess_energy(r) == pytest.approx(4 + 2 + 1 + 0)  # baseline: mean of 3 strides
+    assert excess_energy(r, 2) == pytest.approx(6)

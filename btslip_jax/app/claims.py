@@ -20,6 +20,7 @@ THRESHOLDS = {
     "adaptive_settle_ratio": 1.25,  # "about as fast": adaptive settles within 1.25x nmF's time
     "gain_return_rtol": 0.05,  # last stride's gains within 5 % of the steady gains
     "basin_ratio": (1.5, 3.0),  # "about twice"
+    "energy_strides": 8,  # the recovery window of the energy claims: strides from the push
 }
 """The verdict thresholds of the claims, by name."""
 
@@ -67,12 +68,13 @@ def after(r, key):
     return float(np.mean(v[k:])) if len(v) > k else math.nan
 
 
-def excess_energy(r):
+def excess_energy(r, strides=None):
     """Hip energy above the steady baseline (mean of the strides before the push), summed
-    over the strides from the push on, J."""
+    over `strides` strides from the pushed one (None: to the end of the walk), J."""
     v = np.asarray(r["energy"], float)
     k = int(r["push_stride"]) - 1
-    return float(np.sum(v[k:] - np.mean(v[:k]))) if len(v) > k > 0 else math.nan
+    end = len(v) if strides is None else k + strides
+    return float(np.sum(v[k:end] - np.mean(v[:k]))) if len(v) > k > 0 else math.nan
 
 
 def settle(r):
@@ -148,29 +150,32 @@ def _push(p, th, row):
         f"first {np.round(gains[0], 3).tolist()}, last {np.round(gains[-1], 3).tolist()}",
         bool(np.allclose(gains[-1], gains[0], rtol=rtol)))
     names = [n for n in ("fmch", "fmch_fit", "nmf", "adaptive") if n in p]
-    e = {n: excess_energy(p[n]) for n in names}
+    w = th["energy_strides"]
+    e = {n: excess_energy(p[n], w) for n in names}
     label = {"fmch": "FMCH", "fmch_fit": "FMCH (fitted G)", "nmf": "nmF", "adaptive": "adaptive"}
     row("3.2", "hip energy in recovery: nmF < FMCH, adaptive lower again",
         "FMCH > nmF > adaptive",
-        "hip energy (eq. 3.1) above the steady baseline, summed over the strides from the push",
-        ", ".join(f"{label[n]} {e[n]:.1f} J (mean {after(p[n], 'energy'):.1f} J/stride)"
-                  for n in names),
+        f"hip energy (eq. 3.1) above the steady baseline over the {w} strides from the push "
+        "(in brackets: to the end of the walk)",
+        ", ".join(f"{label[n]} {e[n]:.1f} J ({excess_energy(p[n]):.1f} J)" for n in names),
         e["fmch"] > e["nmf"] > e["adaptive"])
 
 
 def _qr(q, th, row):
     st = {n: settle(q[n]) for n in q}
     pk = {n: float(np.max(q[n]["peak_power"][int(q[n]["push_stride"]) - 1:])) for n in q}
-    en = {n: excess_energy(q[n]) for n in q}
+    en = {n: excess_energy(q[n], th["energy_strides"]) for n in q}
     osc = {n: after(q[n], "phi_range") for n in q}
     row("3.3", "Q = 100 I regulates fastest", "fastest", "settle time after the push",
         ", ".join(f"{n} {recovery(q[n])}" for n in q), st["Q100"] <= min(st.values()))
     row("3.3", "Q = 100 I has the highest peak power and energy", "highest",
-        "peak hip power after the push; hip energy above the baseline",
+        f"peak hip power after the push; hip energy above the baseline over "
+        f"{th['energy_strides']} strides",
         ", ".join(f"{n} {pk[n]:.0f} W / {en[n]:.1f} J" for n in q),
         pk["Q100"] >= max(pk.values()) and en["Q100"] >= max(en.values()))
     row("3.3", "R = 100 I: least effort, largest oscillation", "lowest effort, largest osc.",
-        "hip energy above the baseline; mean trunk range after the push",
+        f"hip energy above the baseline over {th['energy_strides']} strides; mean trunk range "
+        "after the push",
         ", ".join(f"{n} {en[n]:.1f} J, range {osc[n]:.2f} deg" for n in q),
         en["R100"] <= min(en.values()) and osc["R100"] >= max(osc.values()))
 

@@ -8,6 +8,7 @@ import numpy as np
 
 STYLE = {
     "fmch": dict(color="k", marker="*", markevery=12, label="FMCH"),
+    "fmch_fit": dict(color="0.5", ls="-.", label="FMCH, G fitted to nmF"),
     "nmf": dict(color="tab:blue", ls="--", label="nmF"),
     "adaptive": dict(color="tab:red", label="adaptive nmF"),
     "preflex": dict(color="tab:green", ls=":", label="preflex"),
@@ -34,8 +35,9 @@ def _save(fig, path):
 
 
 def fig4_gait(gaits, path):
-    """Fig. 4: one stride from touchdown: CoM vertical displacement, hip torque / BW,
-    horizontal and vertical GRF / BW; toe-off marked by dots."""
+    """Fig. 4: one stride of one leg, touchdown (0 %) to its next touchdown (100 %): CoM
+    vertical displacement, that leg's hip torque / BW and its horizontal and vertical GRF /
+    BW; its take-off marked by dots."""
     plt = _plt()
     fig, ax = plt.subplots(2, 2, figsize=(10, 7))
     for name, g in gaits.items():
@@ -46,8 +48,9 @@ def fig4_gait(gaits, path):
             a.plot(pct, y, **st)
             i = int(np.argmin(np.abs(pct - g["toe_off_pct"])))
             a.plot(pct[i], y[i], "o", color=st["color"], ms=7)
-    titles = ["(a) CoM vertical displacement from touchdown (cm)", "(b) hip torque / BW (m)",
-              "(c) horizontal GRF / BW", "(d) vertical GRF / BW"]
+    titles = ["(a) CoM vertical displacement from touchdown (cm)",
+              "(b) hip torque of the leg / BW (m)", "(c) horizontal GRF of the leg / BW",
+              "(d) vertical GRF of the leg / BW"]
     for a, t in zip(ax.flat, titles, strict=True):
         a.set_title(t, fontsize=10)
         a.set_xlabel("stride (%)")
