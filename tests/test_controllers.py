@@ -82,6 +82,9 @@ def test_preflex_clocks():
     assert timed.next_clock(0.2, 0.55, 0.21) == pytest.approx(0.25)
     assert synced.next_clock(0.2, 0.55, 0.21) == pytest.approx(0.21)
     assert timed.touchdown_clock(0.31, 0.2) == pytest.approx(0.3)
+    # feed-forward: the replayed pattern ignores when the legs really land
+    assert timed.next_clock(0.2, 0.55, 0.40) == timed.next_clock(0.2, 0.55, 0.21)
+    assert timed.touchdown_clock(0.50, 0.2) == timed.touchdown_clock(0.31, 0.2)
     assert synced.touchdown_clock(0.31, 0.2) == pytest.approx(0.31)
     with pytest.raises(ValueError, match="replay"):
         bj.Preflex(nmf=nmf, t_table=table, A_table=acts, t_mid=0.2, step_time=0.5, replay="x")
