@@ -130,7 +130,7 @@ def newton(model, S):
 def newton_pinned(model, S, v=1.0):
     """The gait at speed v with g_HAM solved for: ((model, S, J), "ok") or (None, reason)."""
     fp = _fixed_point(model, jnp.asarray(S, float), pin_speed=v, free_gain=G_HAM, tol=1e-10,
-                      max_dx=0.05)
+                      max_dx=jnp.array([0.05] * 4 + [jnp.inf]))  # the gain's step unbounded
     msg = _solved(fp)
     if msg != "ok":
         return None, msg

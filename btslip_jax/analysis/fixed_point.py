@@ -90,7 +90,7 @@ def _newton(model, problem, S, U, tol, accept, max_iter, max_dx):
         stalled = (res < accept) & (res > 0.5 * c["res"])
         done = (res < tol) | stalled | (cause != 0) | ~jnp.isfinite(res)
         dx = jnp.linalg.lstsq(Jx, -r)[0]
-        dx = dx * jnp.minimum(1.0, max_dx / jnp.maximum(jnp.max(jnp.abs(dx)), 1e-300))
+        dx = dx * jnp.minimum(1.0, jnp.min(max_dx / jnp.maximum(jnp.abs(dx), 1e-300)))
         return {"x": jnp.where(done, x, x + dx), "res": res,
                 "best": jnp.where(better, x, c["best"]),
                 "best_res": jnp.where(better, res, c["best_res"]),
@@ -146,7 +146,9 @@ def fixed_point(model, S0, U=None, *, pin_speed=None, free_gain=None, tol=None, 
     (with pin_speed: a gait at that speed). tol: target on max |P(S) - S| (default
     max(1e-12, 0.05 rtol)); accept: the largest residual accepted where Newton stalls at the
     integration-noise floor (default max(tol, 10 rtol)); max_dx: the largest Newton step in
-    any unknown (SI units / rad; None: undamped). Jittable; differentiable in the model's
+    any unknown, a scalar or one bound per unknown (Float[n], in the order of S's free
+    components, then the freed gain; SI units / rad; None: undamped); a step that exceeds a
+    bound is scaled down as a whole. Jittable; differentiable in the model's
     parameters and in U by the implicit function theorem (S0, the start, is not
     differentiated; nor is U[free_gain], an unknown).
     """
@@ -157,7 +159,7 @@ def fixed_point(model, S0, U=None, *, pin_speed=None, free_gain=None, tol=None, 
     problem = Problem(pin_speed=pin_speed is not None, free_gain=free_gain)
     tol = max(1e-12, 0.05 * model.rtol) if tol is None else tol
     accept = max(tol, 10 * model.rtol) if accept is None else accept
-    max_dx = jnp.inf if max_dx is None else max_dx
+    max_dx = jnp.inf if max_dx is None else jnp.asarray(max_dx, float)
     x, res, Jz, cause, k = _solve(model, U, problem, S, tol, accept, max_iter, max_dx)
     S, U = problem.join(x, S, U)
     return FixedPoint(S, U, res, jax.lax.stop_gradient(Jz[:, :5]), cause, k)
