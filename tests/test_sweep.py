@@ -12,7 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from btslip_jax.simulation.sweep import choose_chunk_size, chunk_bounds, pad_rows, sweep
+from btslip_jax.simulation.memory import choose_chunk_size
+from btslip_jax.simulation.sharding import pad_rows
+from btslip_jax.simulation.sweep import chunk_bounds, sweep
 
 REPO = Path(__file__).resolve().parents[1]
 N_STEPS = 300

@@ -59,7 +59,6 @@ from typing import Any
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from btslip_jax.simulation.checkpoint import (
     MANIFEST_VERSION,
@@ -79,6 +78,12 @@ from btslip_jax.simulation.memory import (
     choose_chunk_size,
     fallback_bytes_per_cell,
     memory_bytes_per_cell,
+)
+from btslip_jax.simulation.sharding import (
+    batch_structs,
+    cell_sharding,
+    lower_and_compile,
+    run_chunk,
 )
 
 PyTree = Any
@@ -113,16 +118,6 @@ def chunk_bounds(n_cells: int, chunk_size: int) -> list[tuple[int, int]]:
     return [(s, min(s + chunk_size, n_cells)) for s in range(0, n_cells, chunk_size)]
 
 
-def pad_rows(x: np.ndarray, size: int, value=None) -> np.ndarray:
-    """Pad ``x: (b, ...)`` to ``(size, ...)`` with copies of its first row, or with `value`."""
-    b = x.shape[0]
-    if b == size:
-        return x
-    fill = np.repeat(x[:1], size - b, axis=0) if value is None else \
-        np.full((size - b, *x.shape[1:]), value, x.dtype)
-    return np.concatenate([x, fill], axis=0)
-
-
 def format_seconds(s: float) -> str:
     if not math.isfinite(s):
         return "?"
@@ -141,81 +136,6 @@ def format_progress(ev: dict) -> str:
         f"{ev['cells_per_s']:.3g} cells/s, ETA {format_seconds(ev['eta_s'])}, "
         f"resumed {ev['resumed_chunks']} chunks"
     )
-
-
-# --------------------------------------------------------------------------- device helpers
-
-
-def cell_sharding(devices: list) -> NamedSharding:
-    """Leading axis split over all devices."""
-    return NamedSharding(Mesh(np.asarray(devices), ("cells",)), PartitionSpec("cells"))
-
-
-def batch_structs(leaves: list[np.ndarray], treedef: Any, batch: int, sharding) -> PyTree:
-    """ShapeDtypeStructs of a padded batch (jax-canonical dtypes)."""
-    structs = [
-        jax.ShapeDtypeStruct(
-            (batch, *x.shape[1:]), jax.dtypes.canonicalize_dtype(x.dtype), sharding=sharding
-        )
-        for x in leaves
-    ]
-    return jax.tree_util.tree_unflatten(treedef, structs)
-
-
-def put(x: np.ndarray, sharding: NamedSharding) -> jax.Array:
-    """Host array -> global array with ``sharding`` (multi-process safe)."""
-    if sharding.is_fully_addressable:
-        return jax.device_put(x, sharding)
-    return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
-
-
-def fetch(x: jax.Array) -> np.ndarray:
-    """Global array -> full host copy (all-gathers across processes if needed)."""
-    if x.is_fully_addressable:
-        return np.asarray(x)
-    from jax.experimental import multihost_utils
-
-    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-
-
-def lower_and_compile(fn: Callable, structs: PyTree, params: PyTree = None
-                      ) -> tuple[Any, Any, float]:
-    """(compiled, out_info, seconds) for ``jax.jit(fn)`` at the given input structs (called
-    as ``fn(params, batch)`` when params is not None; the compiled function then takes
-    params too)."""
-    t0 = time.perf_counter()
-    if params is None:
-        lowered = jax.jit(fn).lower(structs)
-        compiled = lowered.compile()
-    else:
-        lowered = jax.jit(fn).lower(params, structs)
-        executable = lowered.compile()
-
-        def compiled(batch):
-            return executable(params, batch)
-
-        compiled.memory_analysis = executable.memory_analysis
-    return compiled, lowered.out_info, time.perf_counter() - t0
-
-
-def run_chunk(
-    compiled: Any,
-    leaves: list[np.ndarray],
-    in_tree: Any,
-    start: int,
-    stop: int,
-    batch: int,
-    sharding: NamedSharding,
-    pad_value=None,
-) -> list[np.ndarray]:
-    """Outputs (host leaves, ``(stop - start, ...)``) of ``compiled`` on rows start:stop."""
-    xs = [
-        put(pad_rows(x[start:stop].astype(jax.dtypes.canonicalize_dtype(x.dtype)), batch,
-                     pad_value), sharding)
-        for x in leaves
-    ]
-    out = compiled(jax.tree_util.tree_unflatten(in_tree, xs))
-    return [fetch(y)[: stop - start] for y in jax.tree_util.tree_leaves(out)]
 
 
 # --------------------------------------------------------------------------- driver

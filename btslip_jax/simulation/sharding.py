@@ -1,0 +1,96 @@
+"""Chunks of a sweep on devices: the cell sharding, host <-> device transfers (multi-process
+aware) and one compiled executable for every chunk."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+PyTree = Any
+
+
+def pad_rows(x: np.ndarray, size: int, value=None) -> np.ndarray:
+    """Pad ``x: (b, ...)`` to ``(size, ...)`` with copies of its first row, or with `value`."""
+    b = x.shape[0]
+    if b == size:
+        return x
+    fill = np.repeat(x[:1], size - b, axis=0) if value is None else \
+        np.full((size - b, *x.shape[1:]), value, x.dtype)
+    return np.concatenate([x, fill], axis=0)
+
+
+def cell_sharding(devices: list) -> NamedSharding:
+    """Leading axis split over all devices."""
+    return NamedSharding(Mesh(np.asarray(devices), ("cells",)), PartitionSpec("cells"))
+
+
+def batch_structs(leaves: list[np.ndarray], treedef: Any, batch: int, sharding) -> PyTree:
+    """ShapeDtypeStructs of a padded batch (jax-canonical dtypes)."""
+    structs = [
+        jax.ShapeDtypeStruct(
+            (batch, *x.shape[1:]), jax.dtypes.canonicalize_dtype(x.dtype), sharding=sharding
+        )
+        for x in leaves
+    ]
+    return jax.tree_util.tree_unflatten(treedef, structs)
+
+
+def put(x: np.ndarray, sharding: NamedSharding) -> jax.Array:
+    """Host array -> global array with ``sharding`` (multi-process safe)."""
+    if sharding.is_fully_addressable:
+        return jax.device_put(x, sharding)
+    return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+
+def fetch(x: jax.Array) -> np.ndarray:
+    """Global array -> full host copy (all-gathers across processes if needed)."""
+    if x.is_fully_addressable:
+        return np.asarray(x)
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+
+
+def lower_and_compile(fn: Callable, structs: PyTree, params: PyTree = None
+                      ) -> tuple[Any, Any, float]:
+    """(compiled, out_info, seconds) for ``jax.jit(fn)`` at the given input structs (called
+    as ``fn(params, batch)`` when params is not None; the compiled function then takes
+    params too)."""
+    t0 = time.perf_counter()
+    if params is None:
+        lowered = jax.jit(fn).lower(structs)
+        compiled = lowered.compile()
+    else:
+        lowered = jax.jit(fn).lower(params, structs)
+        executable = lowered.compile()
+
+        def compiled(batch):
+            return executable(params, batch)
+
+        compiled.memory_analysis = executable.memory_analysis
+    return compiled, lowered.out_info, time.perf_counter() - t0
+
+
+def run_chunk(
+    compiled: Any,
+    leaves: list[np.ndarray],
+    in_tree: Any,
+    start: int,
+    stop: int,
+    batch: int,
+    sharding: NamedSharding,
+    pad_value=None,
+) -> list[np.ndarray]:
+    """Outputs (host leaves, ``(stop - start, ...)``) of ``compiled`` on rows start:stop."""
+    xs = [
+        put(pad_rows(x[start:stop].astype(jax.dtypes.canonicalize_dtype(x.dtype)), batch,
+                     pad_value), sharding)
+        for x in leaves
+    ]
+    out = compiled(jax.tree_util.tree_unflatten(in_tree, xs))
+    return [fetch(y)[: stop - start] for y in jax.tree_util.tree_leaves(out)]
