@@ -34,5 +34,8 @@ def fine_grid():
     return np.linspace(60, 120, 601) * DEG, np.linspace(-200, 150, 611) * DEG
 
 
+TUNING_OBJECTIVES = ("stability", "robustness", "energy")
+"""The objectives of reflex tuning (`tune`; docs/tuning.md)."""
+
 GRIDS = {"paper": paper_grid, "coarse": coarse_grid, "fine": fine_grid}
 """Basin grids by name: functions returning (phi, phid) in rad and rad/s."""

@@ -56,21 +56,28 @@ class Problem(eqx.Module):
         return S, U
 
 
+def tolerances(model, tol=None, accept=None):
+    """(tol, accept) of Newton: the target on max |P(S) - S| (default max(1e-12, 0.05 rtol),
+    the integration noise floor) and the largest residual accepted where Newton stalls
+    (default max(tol, 10 rtol))."""
+    tol = max(1e-12, 0.05 * model.rtol) if tol is None else float(tol)
+    return tol, max(tol, 10 * model.rtol) if accept is None else float(accept)
+
+
 def _step_jacobian(model, S, U):
     """P(S, U) - S, dP/d(S, U): Float[5 5+m] (one forward-mode pass), and the step's cause."""
-    m = U.shape[0]
 
     def P(z):
         S1, info = step_map(model, z[:5], z[5:])
         return S1, (S1, info.cause)
 
     Jz, (S1, cause) = jax.jacfwd(P, has_aux=True)(jnp.concatenate([S, U]))
-    return S1 - S, Jz, cause, m
+    return S1 - S, Jz, cause
 
 
-def _unknown_jacobian(problem, Jz, m):
+def _unknown_jacobian(problem, Jz):
     """d(P - S)/dx: the columns of the unknowns x of dP/d(S, U) - (I 0)."""
-    D = Jz - jnp.eye(5, 5 + m)
+    D = Jz - jnp.eye(*Jz.shape)
     cols = list(range(1, 5) if problem.pin_speed else range(5))
     if problem.free_gain is not None:
         cols.append(5 + problem.free_gain)
@@ -83,8 +90,8 @@ def _newton(model, problem, S, U, tol, accept, max_iter, max_dx):
 
     def iterate(c):
         x = c["x"]
-        r, Jz, cause, m = _step_jacobian(model, *problem.join(x, S, U))
-        Jx = _unknown_jacobian(problem, Jz, m)
+        r, Jz, cause = _step_jacobian(model, *problem.join(x, S, U))
+        Jx = _unknown_jacobian(problem, Jz)
         res = jnp.max(jnp.abs(r))
         better = res < c["best_res"]
         stalled = (res < accept) & (res > 0.5 * c["res"])
@@ -127,7 +134,7 @@ def _solve_jvp(primals, tangents):
     else:
         _, dF = eqx.filter_jvp(lambda m, u: _residual(m, problem, x, S0, u), (model, U),
                                (dmodel, dU))
-    dx = -jnp.linalg.lstsq(_unknown_jacobian(problem, Jz, U.shape[0]), dF)[0]
+    dx = -jnp.linalg.lstsq(_unknown_jacobian(problem, Jz), dF)[0]
     return out, (dx, None, None, None, None)
 
 
@@ -157,8 +164,7 @@ def fixed_point(model, S0, U=None, *, pin_speed=None, free_gain=None, tol=None, 
     if pin_speed is not None:
         S = S.at[0].set(pin_speed)
     problem = Problem(pin_speed=pin_speed is not None, free_gain=free_gain)
-    tol = max(1e-12, 0.05 * model.rtol) if tol is None else tol
-    accept = max(tol, 10 * model.rtol) if accept is None else accept
+    tol, accept = tolerances(model, tol, accept)
     max_dx = jnp.inf if max_dx is None else jnp.asarray(max_dx, float)
     x, res, Jz, cause, k = _solve(model, U, problem, S, tol, accept, max_iter, max_dx)
     S, U = problem.join(x, S, U)

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.analysis.fixed_point import fixed_point
+from btslip_jax.analysis.fixed_point import fixed_point, tolerances
 from btslip_jax.constants import CAUSES
 from btslip_jax.simulation.step import step_map
 from btslip_jax.simulation.walk import walk_jit
@@ -80,8 +80,7 @@ def find_gait(model, speed=1.0, *, S0=None, U=None, free_gain=None, tol=None, ma
     if int(fp.cause) != 0:
         raise RuntimeError(f"find_gait: the step from S = {np.asarray(fp.S)} fails "
                            f"({CAUSES[int(fp.cause)]})")
-    accept = max(1e-12, 0.05 * model.rtol) if tol is None else tol
-    if not float(fp.residual) < 10 * max(accept, 10 * model.rtol):
+    if not float(fp.residual) < tolerances(model, tol)[0]:
         raise RuntimeError(f"find_gait did not converge: residual {float(fp.residual):.3g} "
                            f"after {int(fp.iterations)} Newton iterations")
     return describe_gait(model, fp.S, fp.U, float(fp.residual), np.asarray(fp.J))

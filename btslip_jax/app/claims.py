@@ -11,6 +11,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from btslip_jax.constants import RULES
+
 THRESHOLDS = {
     "humps": 2,  # local maxima per stride (CoM height, one leg's GRF_y), at least
     "com_excursion_cm": (3.5, 6.5),  # "about 5 cm"
@@ -23,9 +25,6 @@ THRESHOLDS = {
     "energy_strides": 8,  # the recovery window of the energy claims: strides from the push
 }
 """The verdict thresholds of the claims, by name."""
-
-RULES = ("settled", "final", "every", "survive")
-
 
 class Row(NamedTuple):
     """One claim: section, claim, the paper's statement, the metric read, ours, verdict."""

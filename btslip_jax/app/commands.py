@@ -21,11 +21,10 @@ from btslip_jax.app.arguments import (
     positive_int,
     trunk_angle_deg,
 )
-from btslip_jax.constants import CAUSES, DEG, GRIDS, RULES
+from btslip_jax.constants import CAUSES, DEG, GRIDS, RULES, TUNING_OBJECTIVES
 from btslip_jax.mechanics.model import build_model
 
 EXPERIMENT_MODELS = ("fmch", "nmf", "adaptive", "preflex")
-OBJECTIVES = ("stability", "robustness", "energy")
 
 
 class Command(NamedTuple):
@@ -137,7 +136,7 @@ WALK_UNITS = {"phi": "deg", "phid": "deg/s", "final_speed": "m/s"}
 
 def add_tune_args(p):
     p.add_argument("--model", choices=("nmf",), default="nmf", help="hip controller (nmf)")
-    p.add_argument("--objective", choices=OBJECTIVES,
+    p.add_argument("--objective", choices=TUNING_OBJECTIVES,
                    default="stability", help="objective to tune for (default stability)")
     p.add_argument("--params", nargs="+", default=None, metavar="NAME",
                    help="parameters: G_HAM G_RF (gains, F_max units), G_scale (both gains by "

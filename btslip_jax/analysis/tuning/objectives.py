@@ -13,16 +13,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.analysis.fixed_point import fixed_point
+from btslip_jax.analysis.fixed_point import fixed_point, tolerances
 from btslip_jax.analysis.perturb import rotate_trunk
 from btslip_jax.analysis.tuning.params import PARAMS, apply_params, natural_values, to_theta
-from btslip_jax.constants import paper_grid
+from btslip_jax.constants import TUNING_OBJECTIVES, paper_grid
 from btslip_jax.mechanics.controllers import NMF
 from btslip_jax.mechanics.model import replace
 from btslip_jax.simulation.step import step_map
 from btslip_jax.simulation.walk import walk
 
-OBJECTIVES = ("stability", "robustness", "energy")
+OBJECTIVES = TUNING_OBJECTIVES
 SENSE = {"stability": 1.0, "robustness": -1.0, "energy": 1.0}  # +1 minimize, -1 maximize
 
 ROBUST_SCALE = (0.2, 0.01, 0.1, 0.05, 0.5)  # m/s, m, m/s, rad, rad/s
@@ -165,8 +165,7 @@ def make_objective(model, objective, params=("G_HAM", "G_RF"), *, n_pushes=32, s
     # Parameters as arrays, so that models at every theta share one compiled function.
     model = apply_params(model, params, theta0)
     pushes = push_sample(n_pushes, seed) if pushes is None else np.asarray(pushes, float)
-    tol = max(1e-12, 0.05 * model.rtol) if tol is None else float(tol)
-    accept = max(tol, 10 * model.rtol) if accept is None else float(accept)
+    tol, accept = tolerances(model, tol, accept)
     obj = Objective(model=model, params=params, kind=objective,
                     pushes=jnp.asarray(pushes, float),
                     rho_max=jnp.asarray(np.inf if rho_max is None else rho_max, float),
