@@ -41,7 +41,11 @@ def log(msg):
 
 
 class Context:
-    """Models and gaits shared by the experiments of one run, built on first use."""
+    """Models and gaits shared by the experiments of one run, built on first use; samples:
+    dense samples per phase of the Fig. 4 stride (and of the torque fit)."""
+
+    def __init__(self, samples=60):
+        self.samples = samples
 
     @functools.cached_property
     def fmch(self):
@@ -82,8 +86,18 @@ class Context:
     @functools.cached_property
     def G_fit(self):
         """G (m/rad) of the FMCH law fitted to the nmF torque over one stance, least squares."""
-        _, (tr, t0, toe) = stride_profile(self.nmf, self.nmf_gait, 60)
-        return torque_comparison(self.fmch, self.nmf, tr, t0, toe)["G_fit"]
+        return self.torque["G_fit"]
+
+    @functools.cache  # noqa: B019 - one Context per run
+    def stride(self, name):
+        """Fig. 4's stride of fmch or nmf and its trajectory (`stride_profile`)."""
+        return stride_profile(self.model(name), self.gait(name), self.samples)
+
+    @functools.cached_property
+    def torque(self):
+        """The nmF torque against the FMCH law over the nmF stride (`torque_comparison`)."""
+        _, (tr, t0, toe) = self.stride("nmf")
+        return torque_comparison(self.fmch, self.nmf, tr, t0, toe)
 
     @functools.cached_property
     def fmch_fit(self):
@@ -101,7 +115,8 @@ class Context:
         return self.adaptive() if name == "adaptive" else getattr(self, name)
 
     def gait(self, name):
-        return {"fmch": self.fmch_gait, "fmch_fit": self.fmch_fit_gait}.get(name, self.nmf_gait)
+        """The gait of model `name` (adaptive nmF and preflex walk at the nmF gait)."""
+        return getattr(self, f"{name}_gait" if name in ("fmch", "fmch_fit") else "nmf_gait")
 
 
 # ---- experiments: each returns a nested dict of numpy arrays and scalars -------------------
@@ -141,11 +156,8 @@ def gait_summary(g):
 def exp_gaits(ctx, cfg):
     out = {}
     for name in ("fmch", "nmf"):
-        model, g = ctx.model(name), ctx.gait(name)
-        prof, (tr, t0, toe) = stride_profile(model, g, cfg["samples"] * 3)
-        out[name] = {**gait_summary(g), **prof}
-        if name == "nmf":
-            out["torque"] = torque_comparison(ctx.fmch, model, tr, t0, toe)
+        out[name] = {**gait_summary(ctx.gait(name)), **ctx.stride(name)[0]}
+    out["torque"] = ctx.torque
     return out
 
 
@@ -252,7 +264,7 @@ def reproduce(out, preset="quick", only=None):
     out = Path(out)
     raw = out / "raw"
     cfg = PRESETS[preset]
-    ctx = Context()
+    ctx = Context(samples=cfg["samples"] * 3)
     timings = {}
     for name, fn in EXPERIMENTS.items():
         if only and name not in only:
