@@ -9,6 +9,7 @@ import numpy as np
 
 from btslip_jax.analysis.fixed_point import fixed_point, tolerances
 from btslip_jax.constants import CAUSES
+from btslip_jax.simulation.exported import exported_jit
 from btslip_jax.simulation.step import step_map
 from btslip_jax.simulation.walk import walk_jit
 
@@ -42,8 +43,12 @@ def initial_guess(model, speed):
     return jnp.array([speed, 1.0905 * model.body.L0, 0.0, np.pi / 2, 0.015])
 
 
-_step = eqx.filter_jit(lambda model, S, U: step_map(model, S, U))
-_fixed_point = eqx.filter_jit(fixed_point)
+@exported_jit
+def _step(model, S, U):
+    return step_map(model, S, U)
+
+
+_fixed_point = exported_jit(fixed_point)
 
 
 def find_gait(model, speed=1.0, *, S0=None, U=None, free_gain=None, tol=None, max_iter=30,

@@ -78,12 +78,20 @@ def emit(result, as_json=False, units=None, out=None):
 
 
 def enable_compilation_cache():
-    """JAX's persistent compilation cache in $BTSLIP_CACHE or ~/.cache/btslip_jax/jax."""
+    """JAX's persistent compilation cache in $BTSLIP_CACHE (default ~/.cache/btslip_jax/jax),
+    the exported step, walk and gait functions (`simulation.exported`) in its folder
+    btslip-export and the gaits found (`app.memo`) in btslip-results (or $BTSLIP_EXPORT_DIR,
+    $BTSLIP_RESULTS_DIR), so that a new process neither traces nor compiles them again."""
     import jax
+
+    from btslip_jax.app import memo
+    from btslip_jax.simulation import exported
 
     path = os.environ.get("BTSLIP_CACHE") or str(Path.home() / ".cache" / "btslip_jax" / "jax")
     jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    os.environ.setdefault(exported.ENV, str(Path(path) / "btslip-export"))
+    os.environ.setdefault(memo.ENV, str(Path(path) / "btslip-results"))
     return path
 
 

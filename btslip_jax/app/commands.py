@@ -73,11 +73,12 @@ def gait_dict(gait):
 
 
 def find_model_gait(args):
-    from btslip_jax.analysis.gait import find_gait
+    from btslip_jax.app.memo import gait_of
 
     model = make_model(args)
-    progress(f"finding gait ({args.model}, {args.speed} m/s; compiling takes up to a minute)...")
-    return model, find_gait(model, args.speed)
+    progress(f"finding gait ({args.model}, {args.speed} m/s; the first run compiles, about a "
+             "minute)...")
+    return model, gait_of(model, args.speed)
 
 
 def cmd_gait(args):

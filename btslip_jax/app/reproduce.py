@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from btslip_jax import __version__
+from btslip_jax.app.memo import gait_of
 from btslip_jax.app.report import report
 from btslip_jax.app.results import save_raw
 from btslip_jax.constants import DEG, RULES
@@ -57,17 +58,13 @@ class Context:
 
     @functools.cached_property
     def fmch_gait(self):
-        from btslip_jax.analysis.gait import find_gait
-
         log("finding the FMCH gait at 1 m/s")
-        return find_gait(self.fmch, 1.0)
+        return gait_of(self.fmch, 1.0)
 
     @functools.cached_property
     def nmf_gait(self):
-        from btslip_jax.analysis.gait import find_gait
-
         log("finding the nmF gait")
-        return find_gait(self.nmf)
+        return gait_of(self.nmf)
 
     @functools.cache  # noqa: B019 - one Context per run
     def adaptive(self, q=1.0, r=1.0):

@@ -2,11 +2,11 @@
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from btslip_jax.constants import RULES
+from btslip_jax.simulation.exported import exported_jit
 from btslip_jax.simulation.step import StepInfo, check_section_state, default_clock, step
 from btslip_jax.simulation.trajectory import Trajectory, sample_step
 
@@ -108,4 +108,4 @@ def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None,
     )
 
 
-walk_jit = eqx.filter_jit(walk)
+walk_jit = exported_jit(walk)
