@@ -7,6 +7,7 @@ The commands live in btslip_jax.app.commands (adding one: write `add_NAME_args(p
 `cmd_NAME(args) -> dict` there and append a `Command` to COMMANDS). `main` builds the parser
 from COMMANDS, enables JAX's persistent compilation cache, runs the command and prints its
 dict with `emit`: one JSON object on stdout with --json, a readable summary otherwise.
+Progress goes to stderr through `args.progress` (`app.progress.Progress`; --quiet: none).
 """
 
 import argparse
@@ -18,6 +19,7 @@ import sys
 from pathlib import Path
 
 from btslip_jax.app.commands import COMMANDS, Command
+from btslip_jax.app.progress import Progress
 from btslip_jax.simulation.devices import use_all_cores
 
 __all__ = ["COMMANDS", "Command", "build_parser", "emit", "main"]
@@ -110,6 +112,9 @@ def build_parser(commands=None):
         c.add_args(p)
         p.add_argument("--json", action="store_true",
                        help="print exactly one JSON object to stdout")
+        p.add_argument("--quiet", action="store_true",
+                       help="no progress on stderr (default: bars on a terminal, lines "
+                       "otherwise)")
         p.set_defaults(_command=c)
     return parser
 
@@ -127,6 +132,7 @@ def main(argv=None):
     command = args._command
     use_all_cores(warn=False)  # sweeps split their walks over one CPU device per core
     enable_compilation_cache()
+    args.progress = Progress(quiet=args.quiet)
     try:
         result = resolve(command.run)(args)
     except ValueError as e:
@@ -135,6 +141,8 @@ def main(argv=None):
         fail(e, 1)
     except KeyboardInterrupt:
         fail("interrupted", 130)
+    finally:
+        args.progress.close()
     emit(result, args.json, command.units)
     return 0
 

@@ -8,7 +8,6 @@ DEGREES (phi in deg, phid in deg/s). Every other quantity is SI (m, s, m/s).
 
 import argparse
 import math
-import sys
 import time
 from collections.abc import Callable
 from typing import NamedTuple
@@ -37,11 +36,6 @@ class Command(NamedTuple):
     add_args: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], dict] | str
     units: dict | None = None
-
-
-def progress(message):
-    """A progress line on stderr (stdout is kept for the result)."""
-    print(message, file=sys.stderr, flush=True)
 
 
 # ---- gait ----------------------------------------------------------------------------------
@@ -76,8 +70,8 @@ def find_model_gait(args):
     from btslip_jax.app.memo import gait_of
 
     model = make_model(args)
-    progress(f"finding gait ({args.model}, {args.speed} m/s; the first run compiles, about a "
-             "minute)...")
+    args.progress.line(f"finding gait ({args.model}, {args.speed} m/s; the first run "
+                       "compiles, about a minute)...")
     return model, gait_of(model, args.speed)
 
 
@@ -117,7 +111,7 @@ def cmd_walk(args):
     phi = float(gait.S[3]) if args.phi is None else args.phi * DEG
     phid = float(gait.S[4]) if args.phid is None else args.phid * DEG
     S0 = rotate_trunk(model, gait.S, phi, phid)
-    progress(f"walking {args.steps} steps...")
+    args.progress.line(f"walking {args.steps} steps...")
     w = walk_jit(model, S0, args.steps, rule=args.rule)
     return {
         "model": args.model,
@@ -174,7 +168,7 @@ def cmd_push(args):
         raise ValueError(f"--stride must be in [2, --strides), got {args.stride}")
     if not math.isfinite(args.push):
         raise ValueError(f"--push must be finite, got {args.push}")
-    ctx = Context()
+    ctx = Context(progress=args.progress)
     r = push(ctx.model(args.model), ctx.gait(args.model), phid=args.push * DEG,
              stride=args.stride, strides=args.strides)
     return {"model": args.model, "recovered": r.recovered, "settle_time": r.settle_time,
@@ -216,13 +210,13 @@ def cmd_basin(args):
         raise ValueError("--steps must be >= 11 for the settled rule")
     if not 0 < args.rtol < 1e-2:
         raise ValueError(f"--rtol must be in (0, 1e-2), got {args.rtol}")
-    ctx = Context()
+    ctx = Context(progress=args.progress)
     model = replace(ctx.model(args.model), rtol=args.rtol, atol=args.rtol / 100)
     phi, phid = GRIDS[args.grid]()
     ckpt = None if args.out is None else str(Path(args.out).with_suffix(".ckpt"))
     t0 = time.perf_counter()
     b = basin(model, phi, phid, args.steps, gait=ctx.gait(args.model), rule=args.rule,
-              chunk_size=args.chunk, checkpoint=ckpt)
+              chunk_size=args.chunk, checkpoint=ckpt, progress=args.progress)
     result = {"model": args.model, "grid": args.grid, "cells": int(b.stable.size),
               "stable_cells": int(b.stable.sum()), "area": b.area, "fraction": b.fraction,
               "wall_s": time.perf_counter() - t0}
@@ -250,7 +244,7 @@ def cmd_reproduce(args):
     from btslip_jax.app.reproduce import reproduce
 
     t0 = time.perf_counter()
-    path, timings = reproduce(args.out, args.preset)
+    path, timings = reproduce(args.out, args.preset, progress=args.progress)
     return {"report": str(path), "preset": args.preset, "wall_s": time.perf_counter() - t0,
             "experiments_s": timings}
 
@@ -279,7 +273,7 @@ def cmd_tune(args):
     model = build_model("nmf", dynamics=not args.quasi_static, stim_smooth=args.stim_smooth)
     params = args.params or (["G_scale"] if args.objective == "robustness" else ["G_HAM", "G_RF"])
     tuned, h = tune(model, args.objective, tuple(params), optax.adam(args.lr), args.steps,
-                    progress=True, n_pushes=args.pushes, speed_weight=args.speed_weight)
+                    progress=args.progress, n_pushes=args.pushes, speed_weight=args.speed_weight)
     return {"model": args.model, "quasi_static": args.quasi_static, "objective": args.objective,
             "sense": "maximize" if h["sense"] < 0 else "minimize", "lr": args.lr,
             "steps": args.steps, "params": h["params_names"], "stim_smooth": args.stim_smooth,

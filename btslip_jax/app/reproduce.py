@@ -9,7 +9,6 @@ rebuilds every figure and out/report.md (claims table) from the raw files alone.
 import functools
 import hashlib
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from btslip_jax import __version__
 from btslip_jax.app.memo import gait_of
+from btslip_jax.app.progress import Progress
 from btslip_jax.app.report import report
 from btslip_jax.app.results import save_raw
 from btslip_jax.constants import DEG, RULES
@@ -37,16 +37,17 @@ under each of the four stability rules; everything else runs at the models' defa
 1e-8."""
 
 
-def log(msg):
-    print(f"[reproduce] {msg}", file=sys.stderr, flush=True)
-
-
 class Context:
     """Models and gaits shared by the experiments of one run, built on first use; samples:
-    dense samples per phase of the Fig. 4 stride (and of the torque fit)."""
+    dense samples per phase of the Fig. 4 stride (and of the torque fit); progress: where the
+    run reports (`app.progress.Progress`, default bars on a terminal, lines otherwise)."""
 
-    def __init__(self, samples=60):
+    def __init__(self, samples=60, progress=None):
         self.samples = samples
+        self.progress = Progress() if progress is None else progress
+
+    def log(self, msg):
+        self.progress.line(f"[reproduce] {msg}")
 
     @functools.cached_property
     def fmch(self):
@@ -58,26 +59,26 @@ class Context:
 
     @functools.cached_property
     def fmch_gait(self):
-        log("finding the FMCH gait at 1 m/s")
+        self.log("finding the FMCH gait at 1 m/s")
         return gait_of(self.fmch, 1.0)
 
     @functools.cached_property
     def nmf_gait(self):
-        log("finding the nmF gait")
+        self.log("finding the nmF gait")
         return gait_of(self.nmf)
 
     @functools.cache  # noqa: B019 - one Context per run
     def adaptive(self, q=1.0, r=1.0):
         from btslip_jax.analysis.adaptive import with_lqr
 
-        log(f"designing the LQR (Q = {q:g} I, R = {r:g} I)")
+        self.log(f"designing the LQR (Q = {q:g} I, R = {r:g} I)")
         return with_lqr(self.nmf, self.nmf_gait, q * np.eye(5), r * np.eye(2))[0]
 
     @functools.cached_property
     def preflex(self):
         from btslip_jax.analysis.preflex import preflex
 
-        log("recording the nmF activations for preflex")
+        self.log("recording the nmF activations for preflex")
         return preflex(self.nmf, self.nmf_gait)
 
     @functools.cached_property
@@ -104,7 +105,7 @@ class Context:
     def fmch_fit_gait(self):
         from btslip_jax.analysis.gait import find_gait
 
-        log(f"finding the gait of FMCH with the fitted G = {self.G_fit:.3f} m/rad")
+        self.log(f"finding the gait of FMCH with the fitted G = {self.G_fit:.3f} m/rad")
         return find_gait(self.fmch_fit, 1.0)
 
     def model(self, name):
@@ -193,7 +194,7 @@ def exp_push(ctx, cfg):
 
     out = {}
     for name in ("fmch", "fmch_fit", "nmf", "adaptive", "preflex"):
-        log(f"push: {name}")
+        ctx.log(f"push: {name}")
         r = push(ctx.model(name), ctx.gait(name), strides=cfg["strides"], samples=cfg["samples"])
         out[name] = push_dict(r, 4)
     return out
@@ -207,7 +208,7 @@ def exp_qr(ctx, cfg):
 
     out = {}
     for name, (q, r) in QR_CASES.items():
-        log(f"Q/R study: {name}")
+        ctx.log(f"Q/R study: {name}")
         res = push(ctx.adaptive(q, r), ctx.nmf_gait, strides=cfg["strides"],
                    samples=cfg["samples"])
         out[name] = push_dict(res, 4)
@@ -222,10 +223,11 @@ def exp_basin(ctx, cfg):
     out = {}
     for name in ("fmch", "nmf", "adaptive"):
         model = replace(ctx.model(name), rtol=cfg["basin_rtol"], atol=cfg["basin_atol"])
-        log(f"basin: {name} on the {cfg['grid']} grid ({phi.size} x {phid.size} cells)")
+        ctx.log(f"basin: {name} on the {cfg['grid']} grid ({phi.size} x {phid.size} cells)")
         by_rule = {}
         for rule in RULES:
-            b = basin(model, phi, phid, cfg["basin_steps"], gait=ctx.gait(name), rule=rule)
+            b = basin(model, phi, phid, cfg["basin_steps"], gait=ctx.gait(name), rule=rule,
+                      progress=ctx.progress)
             by_rule[rule] = b
         b = by_rule["settled"]
         out[name] = {"phi_deg": phi / DEG, "phid_deg_s": phid / DEG, "stable": b.stable,
@@ -240,7 +242,7 @@ def exp_vpp(ctx, cfg):
 
     out = {}
     for name in ("fmch", "nmf", "adaptive"):
-        log(f"virtual pivot point: {name}")
+        ctx.log(f"virtual pivot point: {name}")
         out[name] = dict(vpp(ctx.model(name), ctx.gait(name))._asdict())
     return out
 
@@ -254,14 +256,15 @@ def cache_key(name, cfg):
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
-def reproduce(out, preset="quick", only=None):
-    """Run (or reuse) every experiment of `preset` into out/raw and write out/report.md."""
+def reproduce(out, preset="quick", only=None, progress=None):
+    """Run (or reuse) every experiment of `preset` into out/raw and write out/report.md;
+    progress: an `app.progress.Progress` (default: bars on a terminal, lines otherwise)."""
     if preset not in PRESETS:
         raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
     out = Path(out)
     raw = out / "raw"
     cfg = PRESETS[preset]
-    ctx = Context(samples=cfg["samples"] * 3)
+    ctx = Context(samples=cfg["samples"] * 3, progress=progress)
     timings = {}
     for name, fn in EXPERIMENTS.items():
         if only and name not in only:
@@ -269,16 +272,16 @@ def reproduce(out, preset="quick", only=None):
         key = cache_key(name, cfg)
         meta_path = raw / f"{name}.json"
         if meta_path.exists() and json.loads(meta_path.read_text()).get("key") == key:
-            log(f"{name}: reusing cached results ({meta_path})")
+            ctx.log(f"{name}: reusing cached results ({meta_path})")
             timings[name] = json.loads(meta_path.read_text())["wall_s"]
             continue
-        log(f"{name}: running")
+        ctx.log(f"{name}: running")
         t0 = time.perf_counter()
         data = fn(ctx, cfg)
         wall = time.perf_counter() - t0
         timings[name] = wall
         save_raw(raw, name, data, {"key": key, "preset": preset, "cfg": cfg, "wall_s": wall,
                                    "version": __version__})
-        log(f"{name}: done in {wall:.0f} s")
+        ctx.log(f"{name}: done in {wall:.0f} s")
     path = report(out)
     return path, timings

@@ -2,7 +2,6 @@
 an update loses the gait."""
 
 import math
-import sys
 import time
 
 import equinox as eqx
@@ -13,6 +12,7 @@ import numpy as np
 from btslip_jax.analysis.tuning.objectives import make_objective
 from btslip_jax.analysis.tuning.params import from_theta
 from btslip_jax.constants import CAUSES
+from btslip_jax.simulation.progress import emit
 
 NMF_SEED = (1.0237, 1.0901, 0.001, 1.5716, 0.0303)
 """A mid-stance state near the nmF gait (Newton converges from it for nmF and quasi-static
@@ -72,7 +72,8 @@ def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *
     from PARAMS. optimizer: an optax GradientTransformation on theta (the unconstrained
     parameters; default optax.adam(1e-2), i.e. about 1 % steps of the log gains). steps:
     optimizer updates. callback(k, theta, value, grad, aux) -> truthy stops early. progress:
-    one line per iteration on stderr. S0: Newton start for the first fixed point (default
+    True (one line per iteration on stderr), False, or a callable given one event per
+    iteration (`simulation.progress`). S0: Newton start for the first fixed point (default
     NMF_SEED); every later one starts from the previous. max_backtracks: where an update
     loses the gait (Newton fails or the gait's step fails), theta is moved back halfway
     towards the last good point and the optimizer restarted there, up to this many times in
@@ -111,9 +112,9 @@ def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *
                 break
             backs += 1
             hist["backtracks"].append({"eval": len(hist["loss"]), "error": str(e)})
-            if progress:
-                print(f"tune {objective} [{k}/{steps}] {e}; backtracking", file=sys.stderr,
-                      flush=True)
+            emit(progress, {"label": f"tune {objective}", "done": k, "total": steps,
+                            "unit": "steps", "line": f"tune {objective} [{k}/{steps}] {e}; "
+                            "backtracking"})
             theta = good + 0.5 * (theta - good)
             state = opt.init(theta)
             continue
@@ -142,11 +143,11 @@ def tune(model, objective, params=("G_HAM", "G_RF"), optimizer=None, steps=50, *
                          ("grad", g.tolist()), ("S_star", aux["S_star"].tolist()),
                          ("rho", float(aux["rho"]) if "rho" in aux else None), ("time_s", dt)):
             hist[key].append(val)
-        if progress:
-            ps = " ".join(f"{n}={x:.5g}" for n, x in zip(obj.params, nat, strict=True))
-            extra = f" rho={float(aux['rho']):.5f}" if "rho" in aux else ""
-            print(f"tune {objective} [{k}/{steps}] {v:.6g}{extra} |g|={np.linalg.norm(g):.3g} "
-                  f"{ps} ({dt:.2f} s)", file=sys.stderr, flush=True)
+        ps = " ".join(f"{n}={x:.5g}" for n, x in zip(obj.params, nat, strict=True))
+        extra = f" rho={float(aux['rho']):.5f}" if "rho" in aux else ""
+        emit(progress, {"label": f"tune {objective}", "done": k + 1, "total": steps + 1,
+                        "unit": "steps", "line": f"tune {objective} [{k}/{steps}] {v:.6g}{extra} "
+                        f"|g|={np.linalg.norm(g):.3g} {ps} ({dt:.2f} s)"})
         if callback is not None and callback(k, theta, v, g, aux):
             hist["stopped"] = "callback"
             break
