@@ -88,3 +88,45 @@ def test_preflex_clocks():
     assert synced.touchdown_clock(0.31, 0.2) == pytest.approx(0.31)
     with pytest.raises(ValueError, match="replay"):
         bj.Preflex(nmf=nmf, t_table=table, A_table=acts, t_mid=0.2, step_time=0.5, replay="x")
+
+
+def test_leading_leg_is_the_later_touchdown_of_a_double_support():
+    from btslip_jax.mechanics.body import BodyState
+    from btslip_jax.simulation.dynamics import Phase, forces
+
+    body = bj.Body()
+    q = BodyState(x=jnp.asarray(0.0), y=jnp.asarray(1.05), phi=jnp.asarray(np.pi / 2),
+                  xd=jnp.asarray(1.0), yd=jnp.asarray(0.0), phid=jnp.asarray(0.0))
+    ctrl = bj.FMCH()
+
+    def leading(contact, td):
+        ph = Phase(controller=ctrl, foot=(-0.2, 0.2), contact=contact, td=td)
+        return [float(lg.leading) for lg in forces(body, q, (NO_STATE, NO_STATE), 0.5, ph)[0]]
+
+    assert leading((1.0, 1.0), (0.1, 0.3)) == [0.0, 1.0]  # b touched down last: it leads
+    assert leading((1.0, 1.0), (0.3, 0.1)) == [1.0, 0.0]
+    assert leading((1.0, 0.0), (0.1, 0.3)) == [0.0, 0.0]  # single support: no front leg
+
+
+def test_front_leg_readings():
+    """'same' ignores which leg leads; 'arctan' shifts the leading leg's hip angle by pi (the
+    literal tan^-1 of eq. 2.11), which puts its muscles off their force-length curve;
+    'mirrored' gives the leading leg the negated torque of its mirror image."""
+    from btslip_jax.mechanics.controllers.nmf import FRONT_READINGS, NMF
+
+    lg = a_leg(1.9, 1.55)._replace(phid_h=jnp.asarray(0.3))
+    front = lg._replace(leading=jnp.asarray(1.0))
+    mirror = a_leg(np.pi - 1.9, np.pi - 1.55)._replace(phid_h=jnp.asarray(-0.3))
+    A = (jnp.asarray(0.3), jnp.asarray(0.4))
+    tau = {r: NMF(front=r).muscle_torque(front, *A) for r in FRONT_READINGS}
+    rear = NMF().muscle_torque(lg, *A)
+    assert float(tau["same"]) == float(rear) != 0.0
+    for r in FRONT_READINGS:  # a leg that does not lead is read the same way by all
+        assert float(NMF(front=r).muscle_torque(lg, *A)) == float(rear)
+    assert float(NMF(front="mirrored").hip_angle(front)[0]) == pytest.approx(
+        float(mirror.phi_h), abs=1e-12)
+    assert float(tau["mirrored"]) == pytest.approx(-float(NMF().muscle_torque(mirror, *A)),
+                                                   rel=1e-12)
+    assert abs(float(tau["arctan"])) < 1e-3 * abs(float(rear))
+    with pytest.raises(ValueError, match="front must be one of"):
+        bj.nmf(front="back")

@@ -12,7 +12,8 @@ class Leg(NamedTuple):
 
     d = (dx, dy) is the foot->hip vector (m), l its length (m), F_s the axial spring force
     (N, positive in compression), theta the leg angle (rad), phi_h the hip angle
-    (phi - theta + pi, rad; docs/conventions.md) and phid_h its rate (rad/s).
+    (phi - theta + pi, rad; docs/conventions.md) and phid_h its rate (rad/s). leading: 1 for
+    the front leg of a double support (the later touchdown; set by `dynamics.forces`), else 0.
     """
 
     dx: jnp.ndarray
@@ -22,6 +23,7 @@ class Leg(NamedTuple):
     theta: jnp.ndarray
     phi_h: jnp.ndarray
     phid_h: jnp.ndarray
+    leading: jnp.ndarray | float = 0.0
 
 
 def leg(body: Body, q: BodyState, x_f) -> Leg:

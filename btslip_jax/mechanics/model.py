@@ -93,15 +93,16 @@ _MUSCLE_KEYS = ("phi_ref", "G", "L_mtu0", "r0", "F_max", "l_opt", "v_max_rel", "
 _POSITIVE_NEURAL = ("T", "dP", "F_max", "l_opt", "r0", "w", "kappa", "rho")
 
 
-def nmf(*, dynamics=True, lags=1, **overrides) -> Model:
+def nmf(*, dynamics=True, lags=1, front="same", **overrides) -> Model:
     """nmF walker (paper §2.1.2, §2.2.2) with Table 3 as the default parameter set.
 
     Muscle overrides are named MUSCLE_FIELD, e.g. HAM_phi_ref (rad), RF_G (1/N), HAM_w,
     HAM_stim_min (Sat's lower bound); a bare muscle field (w, N, kappa, stim_min, ...) sets
     both muscles. T (activation time constant, s) and dP (feedback delay, s). lags: the delay
     as that many first-order lags of dP / lags in series (lags -> infinity: the exact delay).
-    dynamics=False makes activation quasi-static (no neural states). Body and solver
-    overrides as in `fmch`.
+    dynamics=False makes activation quasi-static (no neural states). front: the reading of
+    §2.1.2 for the front leg of a double support (`FRONT_READINGS`; "same" by default). Body
+    and solver overrides as in `fmch`.
     """
     overrides = dict(overrides)
     body_kw = _split(overrides, _BODY_KEYS)
@@ -129,7 +130,7 @@ def nmf(*, dynamics=True, lags=1, **overrides) -> Model:
             raise ValueError(f"{k} must be in [0, 1), got {v!r}")
     if isinstance(lags, bool) or int(lags) != lags or lags < 1:
         raise ValueError(f"lags must be a positive integer, got {lags!r}")
-    ctrl = NMF(dynamics=dynamics, lags=int(lags), **neural_kw)
+    ctrl = NMF(dynamics=dynamics, lags=int(lags), front=front, **neural_kw)
     for m, fields in per.items():
         muscle = getattr(ctrl, m)
         for f, v in fields.items():

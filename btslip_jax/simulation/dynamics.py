@@ -47,7 +47,9 @@ class Phase(NamedTuple):
 def forces(body, q, z, t, ph: Phase):
     """Both legs' kinematics, hip torques tau (N m) and GRFs ((Fx, Fy) per leg, N); swing
     legs exert nothing."""
-    legs = tuple(leg(body, q, ph.foot[i]) for i in (0, 1))
+    both = ph.contact[0] * ph.contact[1]
+    legs = tuple(leg(body, q, ph.foot[i])._replace(leading=both * (ph.td[i] > ph.td[1 - i]))
+                 for i in (0, 1))
     tau = tuple(ph.contact[i] * ph.controller.torque(legs[i], z[i], t - ph.td[i])
                 for i in (0, 1))
     f = tuple(grf(legs[i]._replace(F_s=ph.contact[i] * legs[i].F_s), tau[i]) for i in (0, 1))

@@ -13,6 +13,12 @@ from btslip_jax.mechanics.muscle import F_MAX, Muscle
 
 HAM_PHI_REF_TABLE3 = 3.246  # rad, Table 3 as printed
 HAM_PHI_REF = 2 * math.pi - HAM_PHI_REF_TABLE3  # rad, the same angle read on the hip's other side
+# The front leg of a double support (§2.1.2, "similar formulation can be found for the front
+# leg"): "same", eqs. 2.10-2.11 with its own foot and the quadrant from the foot's position
+# (the package's reading); "arctan", eq. 2.11's tan^-1(y_h / x_h) taken literally, which for
+# a foot ahead of the hip is pi away; "mirrored", the mirror image of a rear leg about the
+# trunk axis (hip angle 2 pi - phi_h, its rate and the torque negated).
+FRONT_READINGS = ("same", "arctan", "mirrored")
 
 
 def _ham():
@@ -50,10 +56,26 @@ class NMF(AbstractUnclocked):
     dP: float = 0.001
     dynamics: bool = eqx.field(static=True, default=True)
     lags: int = eqx.field(static=True, default=1)
+    front: str = eqx.field(static=True, default="same")
 
     def __check_init__(self):
         if int(self.lags) != self.lags or self.lags < 1:
             raise ValueError(f"lags must be a positive integer, got {self.lags!r}")
+        if self.front not in FRONT_READINGS:
+            raise ValueError(f"front must be one of {FRONT_READINGS}, got {self.front!r}")
+
+    def hip_angle(self, lg: Leg):
+        """(phi_h rad, phid_h rad/s, torque sign) that the leg's muscles see: §2.1.2 gives
+        eqs. 2.10-2.11 for the single-support or rear leg and says a "similar formulation"
+        holds for the front leg; `front` picks its reading (FRONT_READINGS)."""
+        if self.front == "same":
+            return lg.phi_h, lg.phid_h, 1.0
+        lead = lg.leading
+        if self.front == "arctan":
+            return lg.phi_h + jnp.pi * lead, lg.phid_h, 1.0
+        mirror = 1.0 - 2.0 * lead  # "mirrored"
+        return (jnp.where(lead > 0, 2 * jnp.pi - lg.phi_h, lg.phi_h), mirror * lg.phid_h,
+                mirror)
 
     def activations(self, lg: Leg, z):
         """(A_RF, A_HAM) of a stance leg."""
@@ -62,10 +84,11 @@ class NMF(AbstractUnclocked):
         return self.RF.stimulation(lg.F_s), self.HAM.stimulation(lg.F_s)
 
     def muscle_torque(self, lg: Leg, A_RF, A_HAM):
-        """tau = r0 (F_HAM - F_RF) (eqs. 2.12-2.13), N m."""
-        F_rf = self.RF.force(A_RF, lg.phi_h, lg.phid_h)
-        F_ham = self.HAM.force(A_HAM, lg.phi_h, lg.phid_h)
-        return self.HAM.r0 * F_ham - self.RF.r0 * F_rf
+        """tau = r0 (F_HAM - F_RF) (eqs. 2.12-2.13) at the hip angle `hip_angle`, N m."""
+        phi_h, phid_h, sign = self.hip_angle(lg)
+        F_rf = self.RF.force(A_RF, phi_h, phid_h)
+        F_ham = self.HAM.force(A_HAM, phi_h, phid_h)
+        return sign * (self.HAM.r0 * F_ham - self.RF.r0 * F_rf)
 
     def torque(self, lg: Leg, z, t_stance):
         return self.muscle_torque(lg, *self.activations(lg, z))
