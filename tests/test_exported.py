@@ -126,3 +126,12 @@ def test_memo_stores_by_arguments(tmp_path, monkeypatch):
     np.testing.assert_array_equal(again["v"], first["v"])
     assert other["v"].tolist() == [0, 3, 6]
     assert len(list(tmp_path.glob("t-*.pkl"))) == 2
+
+
+def test_a_damaged_artifact_is_exported_again(workdir):
+    first = run(workdir, 1.5, 3)
+    (name,) = artifacts(workdir)
+    (workdir / "export" / name).write_bytes(b"not an export")
+    again = run(workdir, 1.5, 3)
+    assert again["traces"] == 1 and again["y"] == first["y"]
+    assert run(workdir, 1.5, 3)["traces"] == 0  # the rewritten artifact loads

@@ -33,7 +33,7 @@ def memo(kind, args, compute):
     path = Path(directory) / f"{kind}-{key}.pkl"
     try:
         return pickle.loads(path.read_bytes())
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError):
+    except Exception:  # missing, truncated or foreign: compute again
         pass
     result = compute()
     path.parent.mkdir(parents=True, exist_ok=True)

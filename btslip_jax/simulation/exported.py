@@ -136,7 +136,7 @@ def _load(directory: Path, key: str) -> _Entry | None:
         exported = jax.export.deserialize(bytearray((directory / f"{key}.jaxexport")
                                                     .read_bytes()))
         skeleton, static = pickle.loads((directory / f"{key}.tree").read_bytes())
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+    except Exception:  # missing, truncated or foreign: export again
         return None
     return _Entry(jax.jit(exported.call), skeleton, static)
 
@@ -168,7 +168,7 @@ def exported_jit(fn):
             return jitted(*args, **kwargs)
         # committed to one device, so that fresh inputs and outputs of earlier calls (which
         # are committed) meet the same compiled call
-        leaves = [jax.device_put(jnp.asarray(x), jax.devices()[0]) for x in leaves]
+        leaves = [jax.device_put(jnp.asarray(x), jax.local_devices()[0]) for x in leaves]
         key = _key(fn, treedef, leaves, static)
         if key is None:
             return jitted(*args, **kwargs)
