@@ -62,3 +62,53 @@ def make_model(args):
     """The library Model named by --model, with target speed --speed when present."""
     kw = {"speed": args.speed} if getattr(args, "speed", None) is not None else {}
     return build_model(args.model, **kw)
+
+
+def host_port(text):
+    """HOST:PORT, port in 1..65535."""
+    host, sep, port = text.rpartition(":")
+    if not (sep and host and port.isdigit() and 0 < int(port) < 65536):
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT (port 1..65535), got {text!r}")
+    return text
+
+
+def nonnegative_int(text):
+    """An integer >= 0."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return n
+
+
+def add_cluster_args(p):
+    """--coordinator, --num-processes, --process-id: one process of a multi-process run
+    (`simulation.distributed`; all three, or none: then BTSLIP_COORDINATOR,
+    BTSLIP_NUM_PROCESSES, BTSLIP_PROCESS_ID, or a SLURM / Open MPI launch, decide)."""
+    g = p.add_argument_group(
+        "multi-process run", "start one process per host (or several on one host) with the "
+        "same arguments; process 0 prints the result and writes the files (all three options, "
+        "or none: then BTSLIP_COORDINATOR, BTSLIP_NUM_PROCESSES, BTSLIP_PROCESS_ID or a SLURM "
+        "/ Open MPI launch decide; none of these: one process)")
+    g.add_argument("--coordinator", type=host_port, default=None, metavar="HOST:PORT",
+                   help="address of process 0 and a free port on it, the same in every process")
+    g.add_argument("--num-processes", type=positive_int, default=None, metavar="N",
+                   help="number of processes")
+    g.add_argument("--process-id", type=nonnegative_int, default=None, metavar="I",
+                   help="this process, 0 .. N-1")
+
+
+def join_cluster(args):
+    """For a command with `add_cluster_args`: join the other processes of a multi-process run
+    if asked (`distributed.initialize`; before JAX's first computation); every process but 0
+    then runs quietly (args.quiet). Raises ValueError for inconsistent settings."""
+    if not hasattr(args, "process_id"):
+        return False
+    from btslip_jax.simulation import distributed
+
+    joined = distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+    if joined and distributed.process_index() != 0:
+        args.quiet = True
+    return joined

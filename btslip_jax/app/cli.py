@@ -18,9 +18,11 @@ import os
 import sys
 from pathlib import Path
 
+from btslip_jax.app.arguments import join_cluster
 from btslip_jax.app.commands import COMMANDS, Command
 from btslip_jax.app.progress import Progress
 from btslip_jax.simulation.devices import use_all_cores
+from btslip_jax.simulation.distributed import is_main_process
 
 __all__ = ["COMMANDS", "Command", "build_parser", "emit", "main"]
 
@@ -130,6 +132,10 @@ def resolve(run):
 def main(argv=None):
     args = build_parser().parse_args(argv)
     command = args._command
+    try:  # basin --coordinator ...: join the other processes (before JAX starts)
+        join_cluster(args)
+    except (ValueError, RuntimeError) as e:
+        fail(e, 2 if isinstance(e, ValueError) else 1)
     use_all_cores(warn=False)  # sweeps split their walks over one CPU device per core
     enable_compilation_cache()
     args.progress = Progress(quiet=args.quiet)
@@ -143,7 +149,8 @@ def main(argv=None):
         fail("interrupted", 130)
     finally:
         args.progress.close()
-    emit(result, args.json, command.units)
+    if is_main_process():  # a multi-process run reports from process 0 only
+        emit(result, args.json, command.units)
     return 0
 
 

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 from btslip_jax.app.arguments import (
+    add_cluster_args,
     add_model_args,
     finite_float,
     make_model,
@@ -194,33 +195,44 @@ def add_basin_args(p):
     p.add_argument("--chunk", type=int, default=None,
                    help="cells per engine call and checkpoint (default: a power of two, <= 4096)")
     p.add_argument("--out", default=None, metavar="FILE",
-                   help="save FILE.npz, FILE.json, FILE.png and checkpoint to FILE.ckpt/")
+                   help="save FILE.npz, FILE.json, FILE.png and checkpoint to FILE.ckpt/ "
+                        "(multi-process: on a filesystem every process shares)")
+    add_cluster_args(p)
 
 
 def cmd_basin(args):
-    """Basin of attraction over (phi, phid), paper Fig. 8; resumable with --out."""
+    """Basin of attraction over (phi, phid), paper Fig. 8; resumable with --out. In a
+    multi-process run (`add_cluster_args`; cli.main joins it) every process walks its share
+    of the cells and process 0 writes the files."""
     from pathlib import Path
+
+    import jax
 
     from btslip_jax.analysis.basin import basin, save_basin
     from btslip_jax.app import figures
     from btslip_jax.app.reproduce import Context
     from btslip_jax.mechanics.model import replace
+    from btslip_jax.simulation import distributed
 
     if args.steps < 11 and args.rule == "settled":
         raise ValueError("--steps must be >= 11 for the settled rule")
     if not 0 < args.rtol < 1e-2:
         raise ValueError(f"--rtol must be in (0, 1e-2), got {args.rtol}")
-    ctx = Context(progress=args.progress)
-    model = replace(ctx.model(args.model), rtol=args.rtol, atol=args.rtol / 100)
-    phi, phid = GRIDS[args.grid]()
-    ckpt = None if args.out is None else str(Path(args.out).with_suffix(".ckpt"))
-    t0 = time.perf_counter()
-    b = basin(model, phi, phid, args.steps, gait=ctx.gait(args.model), rule=args.rule,
-              chunk_size=args.chunk, checkpoint=ckpt, progress=args.progress)
+    many = jax.distributed.is_initialized()
+    with distributed.stdout_to_stderr(many):  # gloo announces its connections on stdout
+        ctx = Context(progress=args.progress)
+        model = replace(ctx.model(args.model), rtol=args.rtol, atol=args.rtol / 100)
+        phi, phid = GRIDS[args.grid]()
+        ckpt = None if args.out is None else str(Path(args.out).with_suffix(".ckpt"))
+        t0 = time.perf_counter()
+        b = basin(model, phi, phid, args.steps, gait=ctx.gait(args.model), rule=args.rule,
+                  chunk_size=args.chunk, checkpoint=ckpt, progress=args.progress)
     result = {"model": args.model, "grid": args.grid, "cells": int(b.stable.size),
               "stable_cells": int(b.stable.sum()), "area": b.area, "fraction": b.fraction,
               "wall_s": time.perf_counter() - t0}
-    if args.out:
+    if many:
+        result.update(processes=jax.process_count(), devices=jax.device_count())
+    if args.out and distributed.is_main_process():
         path = save_basin(b, args.out)
         figures.fig8_basin({args.model: {"phi_deg": b.phi / DEG, "phid_deg_s": b.phid / DEG,
                                          "stable": b.stable, "area": b.area}},

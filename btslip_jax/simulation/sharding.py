@@ -29,6 +29,15 @@ def cell_sharding(devices: list) -> NamedSharding:
     return NamedSharding(Mesh(np.asarray(devices), ("cells",)), PartitionSpec("cells"))
 
 
+def output_sharding(sharding: NamedSharding) -> NamedSharding | None:
+    """Where a chunk's outputs go: None (as fn leaves them: split over the devices) in a
+    single process; replicated over the mesh when it spans processes, so the executable
+    all-gathers them itself and every process holds the whole chunk (no gathers afterwards)."""
+    if sharding.is_fully_addressable:
+        return None
+    return NamedSharding(sharding.mesh, PartitionSpec())
+
+
 def batch_structs(leaves: list[np.ndarray], treedef: Any, batch: int, sharding) -> PyTree:
     """ShapeDtypeStructs of a padded batch (jax-canonical dtypes)."""
     structs = [
@@ -51,22 +60,25 @@ def fetch(x: jax.Array) -> np.ndarray:
     """Global array -> full host copy (all-gathers across processes if needed)."""
     if x.is_fully_addressable:
         return np.asarray(x)
+    if x.sharding.is_fully_replicated:  # every process holds all of it
+        return np.asarray(x.addressable_data(0))
     from jax.experimental import multihost_utils
 
     return np.asarray(multihost_utils.process_allgather(x, tiled=True))
 
 
-def lower_and_compile(fn: Callable, structs: PyTree, params: PyTree = None
-                      ) -> tuple[Any, Any, float]:
+def lower_and_compile(fn: Callable, structs: PyTree, params: PyTree = None,
+                      out_sharding: NamedSharding | None = None) -> tuple[Any, Any, float]:
     """(compiled, out_info, seconds) for ``jax.jit(fn)`` at the given input structs (called
     as ``fn(params, batch)`` when params is not None; the compiled function then takes
-    params too)."""
+    params too), its outputs placed by out_sharding (None: as fn leaves them)."""
     t0 = time.perf_counter()
+    jitted = jax.jit(fn) if out_sharding is None else jax.jit(fn, out_shardings=out_sharding)
     if params is None:
-        lowered = jax.jit(fn).lower(structs)
+        lowered = jitted.lower(structs)
         compiled = lowered.compile()
     else:
-        lowered = jax.jit(fn).lower(params, structs)
+        lowered = jitted.lower(params, structs)
         executable = lowered.compile()
 
         def compiled(batch):

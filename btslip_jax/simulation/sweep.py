@@ -36,12 +36,18 @@ Automatic chunk size (``chunk_size=None``)
     or to get finer checkpoint/progress granularity.
 
 Multi-host
-    Call ``jax.distributed.initialize()`` in every process before ``sweep`` and call ``sweep`` with
-    identical arguments in every process. The mesh spans the global ``jax.devices()``; each process
-    supplies its addressable shards of every chunk (``jax.make_array_from_callback``) and the
-    outputs are all-gathered, so every process returns the full result. Only process 0
-    (``jax.process_index() == 0``) writes the checkpoint, which must live on a filesystem shared by
-    all processes (all of them read it to decide which chunks to skip).
+    Call ``jax.distributed.initialize()`` (or `distributed.initialize`) in every process before
+    JAX's first computation, and call ``sweep`` with identical arguments in every process. The
+    mesh spans the global ``jax.devices()``; each process supplies its addressable shards of
+    every chunk (``jax.make_array_from_callback``) and the executable all-gathers the outputs
+    (replicated ``out_shardings``), so every process returns the full result. Only process 0
+    (``jax.process_index() == 0``) writes the checkpoint and prints progress lines (a progress
+    callable is called in every process). The checkpoint must live on a filesystem shared by
+    all processes: all of them read it, and they agree before computing (two small gathers):
+    the chunk size is the smallest any process chose (the manifest's when resuming; a manifest
+    seen by some processes only raises ValueError), and a chunk is resumed only if every
+    process could read it (else it is recomputed). Processes given different inputs or meta
+    raise ValueError (`distributed` has the setup; tests/test_distributed.py runs two).
 
 Shapes: ``inputs: PyTree[Array["N ..."]]``;
 ``fn: PyTree[Array["B ..."]] -> PyTree[Array["B ..."]]``; result ``PyTree[np.ndarray["N ..."]]``.
@@ -51,7 +57,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -72,6 +77,7 @@ from btslip_jax.simulation.checkpoint import (
     save_chunk,
     write_manifest,
 )
+from btslip_jax.simulation.distributed import process_gather
 from btslip_jax.simulation.memory import (
     PROBE_CELLS_PER_DEVICE,
     available_bytes_per_device,
@@ -79,10 +85,12 @@ from btslip_jax.simulation.memory import (
     fallback_bytes_per_cell,
     memory_bytes_per_cell,
 )
+from btslip_jax.simulation.progress import emit
 from btslip_jax.simulation.sharding import (
     batch_structs,
     cell_sharding,
     lower_and_compile,
+    output_sharding,
     run_chunk,
 )
 
@@ -118,26 +126,6 @@ def chunk_bounds(n_cells: int, chunk_size: int) -> list[tuple[int, int]]:
     return [(s, min(s + chunk_size, n_cells)) for s in range(0, n_cells, chunk_size)]
 
 
-def format_seconds(s: float) -> str:
-    if not math.isfinite(s):
-        return "?"
-    s = int(round(s))
-    h, rem = divmod(s, 3600)
-    m, sec = divmod(rem, 60)
-    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m:d}:{sec:02d}"
-
-
-def format_progress(ev: dict) -> str:
-    """One progress line from a progress event dict."""
-    return (
-        f"[{ev['label']}] chunk {ev['chunk'] + 1}/{ev['chunks']}: "
-        f"{ev['cells_done']}/{ev['cells_total']} cells "
-        f"({100.0 * ev['cells_done'] / max(ev['cells_total'], 1):.1f}%), "
-        f"{ev['cells_per_s']:.3g} cells/s, ETA {format_seconds(ev['eta_s'])}, "
-        f"resumed {ev['resumed_chunks']} chunks"
-    )
-
-
 # --------------------------------------------------------------------------- driver
 
 
@@ -166,11 +154,23 @@ def _resolve_checkpoint(
     return stored, chunk_size
 
 
-def _emit(progress: bool | Callable, ev: dict) -> None:
-    if callable(progress):
-        progress(ev)
-    elif progress:
-        print(format_progress(ev), file=sys.stderr, flush=True)
+def _agree_chunk_size(chunk_size: int, stored: dict | None, directory: Path | None,
+                      sweep_id: str) -> int:
+    """The chunk size of every process: the smallest any process chose (the manifest's when
+    resuming). A manifest that only some processes see, or processes given different inputs
+    or meta (sweep_id: their fingerprint), raise ValueError. A collective."""
+    ident = int(sweep_id[:15], 16)
+    got = process_gather(np.array([chunk_size, stored is not None, ident], dtype=np.int64))
+    if len(set(got[:, 2].tolist())) > 1:
+        raise ValueError("sweep: the processes were given different sweeps (inputs or meta "
+                         "differ); call it with the same arguments in every process")
+    seen = got[:, 1].astype(bool)
+    if seen.any() and not seen.all():
+        raise ValueError(
+            f"sweep: the checkpoint manifest in {str(directory)!r} is visible to some processes "
+            "only; the checkpoint must live on a filesystem that all processes share"
+        )
+    return int(got[:, 0].min())
 
 
 def sweep(
@@ -214,25 +214,30 @@ def sweep(
     devices = jax.devices()
     n_dev = len(devices)
     sharding = cell_sharding(devices)
+    multi = not sharding.is_fully_addressable  # the mesh spans processes
+    out_sharding = output_sharding(sharding)
     directory = Path(checkpoint) if checkpoint is not None else None
     if chunk_size is not None and (int(chunk_size) != chunk_size or chunk_size < 1):
         raise ValueError(f"sweep: chunk_size must be a positive integer, got {chunk_size!r}")
 
-    inputs_sha = hash_inputs(leaves, in_tree) if directory is not None else ""
+    inputs_sha = hash_inputs(leaves, in_tree) if directory is not None or multi else ""
     stored, chunk_size = _resolve_checkpoint(directory, chunk_size, meta_c, inputs_sha, n_cells)
 
     compiled, out_info, probe_s, bytes_per_cell = None, None, 0.0, None
     if chunk_size is None:
         probe_batch = PROBE_CELLS_PER_DEVICE * n_dev
         structs = batch_structs(leaves, in_tree, probe_batch, sharding)
-        compiled, out_info, probe_s = lower_and_compile(fn, structs, params)
+        compiled, out_info, probe_s = lower_and_compile(fn, structs, params, out_sharding)
         bytes_per_cell = memory_bytes_per_cell(compiled, PROBE_CELLS_PER_DEVICE)
         if bytes_per_cell is None:
             bytes_per_cell = fallback_bytes_per_cell(structs, out_info, probe_batch)
         avail = available_bytes_per_device(devices)
         chunk_size = choose_chunk_size(n_cells, n_dev, bytes_per_cell, avail)
-        if chunk_size != probe_batch:
-            compiled, out_info = None, None
+    if multi:
+        chunk_size = _agree_chunk_size(int(chunk_size), stored, directory,
+                                       fingerprint(meta_c, inputs_sha, 0))
+    if compiled is not None and chunk_size != probe_batch:
+        compiled, out_info = None, None
     chunk_size = int(chunk_size)
     batch = _round_up(chunk_size, n_dev)
 
@@ -258,12 +263,16 @@ def sweep(
             got = load_chunk(directory, i)
             if got is not None:
                 loaded[i] = got
+    if multi:  # resume a chunk only where every process has it
+        mask = np.isin(np.arange(len(bounds)), list(loaded))
+        everywhere = process_gather(mask).all(axis=0)
+        loaded = {i: c for i, c in loaded.items() if everywhere[i]}
     resumed = len(loaded)
 
     compile_s = 0.0
     if len(loaded) < len(bounds) and compiled is None:
         structs = batch_structs(leaves, in_tree, batch, sharding)
-        compiled, out_info, compile_s = lower_and_compile(fn, structs, params)
+        compiled, out_info, compile_s = lower_and_compile(fn, structs, params, out_sharding)
     elif compiled is not None:
         compile_s, probe_s = probe_s, 0.0  # the probe executable is the one used
     if out_info is None:  # everything resumed: only the output structure is needed
@@ -300,7 +309,7 @@ def sweep(
             "resumed_chunks": resumed,
             "elapsed_s": run_s,
         }
-        _emit(progress, ev)
+        emit(progress, ev)
 
     result = jax.tree_util.tree_unflatten(
         out_tree, [np.concatenate(col, axis=0) for col in zip(*parts, strict=True)]
