@@ -38,15 +38,24 @@ def trunk_angle_deg(text):
     return x
 
 
-def positive_int(text):
-    """An integer >= 1."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return n
+def int_at_least(lo):
+    """The argument type of an integer >= lo."""
+
+    def parse(text):
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {text!r}") \
+                from None
+        if n < lo:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text!r}")
+        return n
+
+    return parse
+
+
+positive_int = int_at_least(1)
+nonnegative_int = int_at_least(0)
 
 
 def add_model_args(p, speed=True):
@@ -70,17 +79,6 @@ def host_port(text):
     if not (sep and host and port.isdigit() and 0 < int(port) < 65536):
         raise argparse.ArgumentTypeError(f"expected HOST:PORT (port 1..65535), got {text!r}")
     return text
-
-
-def nonnegative_int(text):
-    """An integer >= 0."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return n
 
 
 def add_cluster_args(p):
