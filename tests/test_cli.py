@@ -72,13 +72,15 @@ def finish(proc, timeout=600):
 
 @pytest.fixture(scope="module")
 def runs(env):
-    """The library reference first (it fills the cache), then the two CLI runs concurrently."""
-    ref = subprocess.run([sys.executable, "-c", REFERENCE], env=env, capture_output=True,
-                         text=True, timeout=600)
-    assert ref.returncode == 0, ref.stderr
-    gait_p = start(env, "gait", "--model", "fmch", "--json")
-    walk_p = start(env, "walk", "--model", "fmch", *WALK_ARGS, "--json")
-    return {"gait": finish(gait_p), "walk": finish(walk_p), "ref": json.loads(ref.stdout)}
+    """The library reference beside `btslip gait`, then `btslip walk`, which reuses the gait
+    and the exported programs that `gait` stored in the cache."""
+    ref_p = subprocess.Popen([sys.executable, "-c", REFERENCE], env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    gait = finish(start(env, "gait", "--model", "fmch", "--json"))
+    walk = finish(start(env, "walk", "--model", "fmch", *WALK_ARGS, "--json"))
+    code, out, err = finish(ref_p)
+    assert code == 0, err
+    return {"gait": gait, "walk": walk, "ref": json.loads(out)}
 
 
 def parse(run):
