@@ -5,6 +5,7 @@ import argparse
 import math
 
 from btslip_jax.mechanics.model import MODELS, build_model
+from btslip_jax.simulation.distributed import check_coordinator
 
 
 def _number(text):
@@ -74,11 +75,11 @@ def make_model(args):
 
 
 def host_port(text):
-    """HOST:PORT, port in 1..65535."""
-    host, sep, port = text.rpartition(":")
-    if not (sep and host and port.isdigit() and 0 < int(port) < 65536):
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT (port 1..65535), got {text!r}")
-    return text
+    """HOST:PORT, port in 1..65535 (`distributed.check_coordinator`)."""
+    try:
+        return check_coordinator(text, "the coordinator")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def add_cluster_args(p):

@@ -93,10 +93,16 @@ def settings(coordinator=None, num_processes=None, process_id=None, environ=None
         raise ValueError(f"{names[1]} must be >= 1, got {n}")
     if not 0 <= i < n:
         raise ValueError(f"{names[2]} must be in [0, {names[1]}) = [0, {n}), got {i}")
-    host, sep, port = str(coordinator).rpartition(":")
+    coordinator = check_coordinator(coordinator, names[0])
+    return None if n == 1 else (coordinator, n, i)
+
+
+def check_coordinator(text, name="coordinator") -> str:
+    """text if it is HOST:PORT with a port in 1..65535, else ValueError naming `name`."""
+    host, sep, port = str(text).rpartition(":")
     if not (sep and host and port.isdigit() and 0 < int(port) < 65536):
-        raise ValueError(f"{names[0]} must be HOST:PORT (port 1..65535), got {coordinator!r}")
-    return None if n == 1 else (str(coordinator), n, i)
+        raise ValueError(f"{name} must be HOST:PORT (port 1..65535), got {text!r}")
+    return str(text)
 
 
 def initialize(coordinator=None, num_processes=None, process_id=None, *,
