@@ -103,10 +103,8 @@ class Context:
 
     @functools.cached_property
     def fmch_fit_gait(self):
-        from btslip_jax.analysis.gait import find_gait
-
         self.log(f"finding the gait of FMCH with the fitted G = {self.G_fit:.3f} m/rad")
-        return find_gait(self.fmch_fit, 1.0)
+        return gait_of(self.fmch_fit, 1.0)
 
     def model(self, name):
         """fmch, fmch_fit (G fitted to nmF), nmf, adaptive (LQR, Q = R = I) or preflex."""
