@@ -11,10 +11,8 @@ from scipy.optimize import brentq
 
 from btslip_jax.simulation.roots import (
     Illinois,
-    bracketed_root,
     chebyshev_points,
     interpolant_root,
-    new_bracket,
 )
 
 
@@ -52,14 +50,29 @@ def test_implicit_derivative_matches_finite_differences():
     assert abs(float(jax.jacfwd(root)(a)) - fd) < 1e-7
 
 
-def test_bracketed_root_vmapped():
+def test_illinois_vmapped():
     c = jnp.linspace(0.1, 0.9, 7)
 
     def one(c):
-        f = lambda x: x**3 - c  # noqa: E731
-        return bracketed_root(f, new_bracket(0.0, -c, 1.0, 1.0 - c), 1e-14).x
+        return optx.root_find(lambda x, c: x**3 - c, Illinois(rtol=1e-14, atol=1e-14),
+                              jnp.asarray(1.0), args=c, options={"lower": 0.0, "upper": 1.0}).value
 
     np.testing.assert_allclose(jax.vmap(one)(c), np.cbrt(np.asarray(c)), atol=1e-13)
+
+
+def test_no_stagnation_on_a_tiny_end_value():
+    """f at the root is 1e-300, not 0: the secant point rounds onto the bracket's end at every
+    update, and without the tolerance step the bracket stayed 0.1 wide until optimistix's
+    256 iterations ran out (seen as a spurious 'solver' failure of an nmF take-off, where the
+    trailing leg's GRF at its root was 2e-36)."""
+    def f(x, _):
+        return 18.0 * (0.2 - x) + 1e-300
+
+    sol = optx.root_find(f, Illinois(rtol=1e-12, atol=1e-12), jnp.asarray(0.3), throw=False,
+                         options={"lower": 0.1, "upper": 0.3})
+    assert sol.result == optx.RESULTS.successful
+    assert int(sol.stats["num_steps"]) < 10
+    assert abs(float(sol.value) - 0.2) < 1e-12
 
 
 def test_interpolant_root():

@@ -11,8 +11,9 @@ it is given: it converges for any continuous condition that changes sign over th
 of a step).
 
 References: M. Dowell, P. Jarratt, "A modified regula falsi method for computing the root of
-an equation", BIT 11 (1971) 168-174; J.-P. Berrut, L. N. Trefethen, "Barycentric Lagrange
-interpolation", SIAM Review 46 (2004) 501-517.
+an equation", BIT 11 (1971) 168-174; R. P. Brent, "Algorithms for Minimization without
+Derivatives" (1973), ch. 4 (the tolerance step); J.-P. Berrut, L. N. Trefethen, "Barycentric
+Lagrange interpolation", SIAM Review 46 (2004) 501-517.
 """
 
 from collections.abc import Callable
@@ -37,51 +38,43 @@ class Bracket(eqx.Module):
     side: jnp.ndarray
 
 
-def _secant(a, fa, b, fb):
+def _secant(a, fa, b, fb, xtol):
+    """The secant point of [a, b], kept at least xtol / 2 inside the bracket (the
+    "tolerance step" of Dekker and Brent): where f is tiny at one end, the secant point
+    rounds onto that end, and without this step the bracket would never shrink below xtol
+    (Illinois halves the far value each time, but from 1e-9 to the near value's 1e-36 is
+    over 80 halvings, past any iteration limit)."""
+    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
     x = (a * fb - b * fa) / (fb - fa)
-    ok = jnp.isfinite(x) & (x >= jnp.minimum(a, b)) & (x <= jnp.maximum(a, b))
-    return jnp.where(fb == 0, b, jnp.where(fa == 0, a, jnp.where(ok, x, 0.5 * (a + b))))
+    ok = jnp.isfinite(x) & (x >= lo) & (x <= hi)
+    m = jnp.minimum(0.5 * xtol, 0.5 * (hi - lo))
+    x = jnp.clip(jnp.where(ok, x, 0.5 * (a + b)), lo + m, hi - m)
+    return jnp.where(fb == 0, b, jnp.where(fa == 0, a, x))
 
 
-def new_bracket(a, fa, b, fb) -> Bracket:
-    """The bracket [a, b] with its end values; the first estimate is the secant point."""
+def new_bracket(a, fa, b, fb, xtol=0.0) -> Bracket:
+    """The bracket [a, b] with its end values; the first estimate is the secant point (kept
+    xtol / 2 inside the bracket, see `illinois_update`)."""
     a, fa, b, fb = (jnp.asarray(v, float) for v in (a, fa, b, fb))
-    return Bracket(a, fa, b, fb, _secant(a, fa, b, fb), jnp.zeros((), int))
+    return Bracket(a, fa, b, fb, _secant(a, fa, b, fb, xtol), jnp.zeros((), int))
 
 
-def illinois_update(br: Bracket, fx) -> Bracket:
+def illinois_update(br: Bracket, fx, xtol=0.0) -> Bracket:
     """Replace the end of `br` whose value has the sign of fx = f(br.x) by x; halve the value
-    kept at the other end when that end was kept in the previous update too (Illinois)."""
+    kept at the other end when that end was kept in the previous update too (Illinois). The
+    next estimate stays xtol / 2 inside the new bracket, so that a bracket wider than xtol
+    shrinks at every update even where the secant point rounds onto one of its ends."""
     keep_a = jnp.sign(fx) == jnp.sign(br.fb)  # x replaces b
     fa = jnp.where(keep_a & (br.side == 1), 0.5 * br.fa, br.fa)
     fb = jnp.where(~keep_a & (br.side == -1), 0.5 * br.fb, br.fb)
     a, fa = jnp.where(keep_a, br.a, br.x), jnp.where(keep_a, fa, fx)
     b, fb = jnp.where(keep_a, br.x, br.b), jnp.where(keep_a, fx, fb)
-    return Bracket(a, fa, b, fb, _secant(a, fa, b, fb), jnp.where(keep_a, 1, -1))
+    return Bracket(a, fa, b, fb, _secant(a, fa, b, fb, xtol), jnp.where(keep_a, 1, -1))
 
 
-def converged(br: Bracket, xtol) :
+def converged(br: Bracket, xtol):
     """The bracket is narrower than xtol, or the estimate is an exact root."""
     return (jnp.abs(br.b - br.a) <= xtol) | (br.fa == 0) | (br.fb == 0)
-
-
-def bracketed_root(f, br: Bracket, xtol, max_iter=60):
-    """Root of the scalar function f in the bracket `br`, to |b - a| <= xtol, by Illinois
-    updates (f evaluated once per iteration). Returns the final Bracket; its `b` end lies on
-    the far side of the root (where f has the sign that f(b) had at the start). vmap-able:
-    a batch iterates until every member has converged."""
-
-    def cond(c):
-        i, br, _ = c
-        return (i < max_iter) & ~converged(br, xtol)
-
-    def body(c):
-        i, br, _ = c
-        fx = f(br.x)
-        new = illinois_update(br, fx)
-        return i + 1, jax.tree.map(lambda n, o: jnp.where(converged(br, xtol), o, n), new, br), 0
-
-    return jax.lax.while_loop(cond, body, (0, br, 0))[1]
 
 
 def _scalar(f_val):
@@ -101,21 +94,23 @@ class Illinois(optx.AbstractRootFinder):
     atol: float
     norm: ClassVar[Callable] = jnp.abs
 
+    def _xtol(self, x):
+        return self.atol + self.rtol * jnp.abs(x)
+
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
         lower = jnp.asarray(options["lower"], float)
         upper = jnp.asarray(options["upper"], float)
         f_lo = _scalar(fn(lower, args)[0])
         f_hi = _scalar(fn(upper, args)[0])
-        return new_bracket(lower, f_lo, upper, f_hi)
+        return new_bracket(lower, f_lo, upper, f_hi, self._xtol(upper))
 
     def step(self, fn, y, args, options, state: Bracket, tags):
         f_val, aux = fn(state.x, args)
-        new = illinois_update(state, _scalar(f_val))
+        new = illinois_update(state, _scalar(f_val), self._xtol(state.x))
         return new.x, new, aux
 
     def terminate(self, fn, y, args, options, state: Bracket, tags):
-        tol = self.atol + self.rtol * jnp.abs(state.x)
-        return converged(state, tol), optx.RESULTS.successful
+        return converged(state, self._xtol(state.x)), optx.RESULTS.successful
 
     def postprocess(self, fn, y, aux, args, options, state: Bracket, tags, result) -> Any:
         return state.x, aux, {}
