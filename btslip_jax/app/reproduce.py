@@ -2,12 +2,17 @@
 
 `reproduce(out, preset)` runs the experiments (gaits, push recovery, Q/R study, basins, virtual
 pivot point), each saved as raw numbers under out/raw/NAME.npz with its parameters and a cache
-key in out/raw/NAME.json; a rerun with the same preset reuses finished experiments. `report(out)`
-rebuilds every figure and out/report.md (claims table) from the raw files alone.
+key in out/raw/NAME.json (written last, atomically: `results.save_raw`). The key is
+`btslip_jax.cache.key` of the experiment's name and the preset's parameters, so it also holds
+the package's code and the library versions. A rerun reuses an experiment only when its
+stored key equals today's, and says so; a stored result of other code, libraries or
+parameters is reported stale and recomputed, and so is one left half-written by a killed run.
+A run killed in the middle and started again therefore reuses the experiments that finished
+and recomputes the rest. `report(out)` rebuilds every figure and out/report.md (claims table)
+from the raw files alone.
 """
 
 import functools
-import hashlib
 import json
 import time
 from pathlib import Path
@@ -16,7 +21,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax import __version__
+from btslip_jax import __version__, cache
 from btslip_jax.app.memo import gait_of
 from btslip_jax.app.progress import Progress
 from btslip_jax.app.report import report
@@ -250,8 +255,32 @@ EXPERIMENTS = {"gaits": exp_gaits, "push": exp_push, "qr": exp_qr, "basin": exp_
 
 
 def cache_key(name, cfg):
-    payload = json.dumps({"experiment": name, "cfg": cfg, "version": __version__}, sort_keys=True)
-    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+    """The key of experiment `name` under preset parameters `cfg` (`btslip_jax.cache.key`)."""
+    return cache.key(f"reproduce/{name}", {"experiment": name, "cfg": cfg})
+
+
+def cached(raw, name, key, cfg):
+    """(metadata, None) if raw/NAME holds a finished experiment of this key; otherwise (None,
+    why): None if nothing is stored, else a sentence on why the stored result is not used."""
+    meta_path, npz_path = raw / f"{name}.json", raw / f"{name}.npz"
+    if not meta_path.exists():
+        return None, (None if not npz_path.exists()
+                      else "incomplete (a run was interrupted while writing them)")
+    try:
+        meta = json.loads(meta_path.read_text())
+        meta["key"], meta["wall_s"]  # noqa: B018 - both are there in a finished experiment
+    except (OSError, ValueError, TypeError, KeyError):
+        return None, "unreadable (a run was interrupted while writing them)"
+    if not npz_path.exists():
+        return None, f"incomplete ({npz_path.name} is missing)"
+    if meta["key"] == key:
+        return meta, None
+    changed = [what for what, stored, now in (("code", meta.get("code"), cache.code_hash()),
+                                               ("libraries", meta.get("libraries"),
+                                                cache.libraries()),
+                                               ("parameters", meta.get("cfg"), cfg))
+               if stored != now]
+    return None, f"stale ({' and '.join(changed or ['code or parameters'])} changed)"
 
 
 def reproduce(out, preset="quick", only=None, progress=None):
@@ -268,18 +297,21 @@ def reproduce(out, preset="quick", only=None, progress=None):
         if only and name not in only:
             continue
         key = cache_key(name, cfg)
-        meta_path = raw / f"{name}.json"
-        if meta_path.exists() and json.loads(meta_path.read_text()).get("key") == key:
-            ctx.log(f"{name}: reusing cached results ({meta_path})")
-            timings[name] = json.loads(meta_path.read_text())["wall_s"]
+        meta, why = cached(raw, name, key, cfg)
+        if meta is not None:
+            ctx.log(f"{name}: reusing cached results ({raw / f'{name}.json'})")
+            timings[name] = meta["wall_s"]
             continue
+        if why is not None:
+            ctx.log(f"{name}: cached results are {why}; recomputing")
         ctx.log(f"{name}: running")
         t0 = time.perf_counter()
         data = fn(ctx, cfg)
         wall = time.perf_counter() - t0
         timings[name] = wall
         save_raw(raw, name, data, {"key": key, "preset": preset, "cfg": cfg, "wall_s": wall,
-                                   "version": __version__})
+                                   "version": __version__, "code": cache.code_hash(),
+                                   "libraries": cache.libraries()})
         ctx.log(f"{name}: done in {wall:.0f} s")
     path = report(out)
     return path, timings

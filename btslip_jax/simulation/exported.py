@@ -3,11 +3,12 @@
 JAX's persistent compilation cache stores executables, but every new process still traces and
 lowers the Python function before it can look one up; for a step map with events and its
 forward-mode Jacobian that is 5-15 s per function, every run. `exported_jit(fn)` is
-`equinox.filter_jit(fn)` that, when the environment variable ``BTSLIP_EXPORT_DIR`` names a
+`equinox.filter_jit(fn)` with every float an input (one compilation serves every parameter
+value of a model kind), that, when the environment variable ``BTSLIP_EXPORT_DIR`` names a
 directory, serializes the lowered function there (`jax.export`) on its first call and, in later
 processes, deserializes it instead of tracing (milliseconds), so that only the (cached)
-compilation is left. The command line sets the variable (beside the compilation cache); without
-it, and for any call inside a transformation (vmap, jacfwd, jit), this is plain `filter_jit`.
+compilation is left. The command line sets the variable (beside the compilation cache); a call
+inside a transformation (vmap, jacfwd, jit) is plain `filter_jit`.
 
 What is an input, what is baked in
     Arrays and Python floats are inputs of the exported function: a model's parameters (its
@@ -17,10 +18,11 @@ What is an input, what is baked in
     one model kind and call signature.
 
 Key
-    sha256 of: the function's module and name; the package's source (every ``.py`` of
-    btslip_jax), the versions of jax, jaxlib, equinox and diffrax, and the backend; the input
-    tree structure with its baked-in values; the shapes and dtypes of the inputs. A change to
-    any of them is a new file, never a stale hit. Baked-in values whose repr is not stable
+    `btslip_jax.cache.key` (the one key of every cache of the package: the package's code,
+    the library versions) of kind ``"export"`` and these parameters: the function's module
+    and name, the backend, the input tree structure with its baked-in values, the shapes and
+    dtypes of the inputs. A change to any of them is a new file, never a stale hit (an edit of
+    a comment or a docstring is not a change). Baked-in values whose repr is not stable
     across processes (an object at a memory address) make the call uncacheable: plain
     `filter_jit`.
 
@@ -36,20 +38,19 @@ always safe.
 from __future__ import annotations
 
 import functools
-import hashlib
 import os
 import pickle
 import re
 import warnings
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from btslip_jax import cache
+
 ENV = "BTSLIP_EXPORT_DIR"
-_PACKAGE = Path(__file__).resolve().parents[1]
 
 
 def _is_input(x) -> bool:
@@ -57,19 +58,11 @@ def _is_input(x) -> bool:
     return eqx.is_array(x) or isinstance(x, float)
 
 
-@functools.cache
-def environment() -> str:
-    """Package source and library versions: part of every key."""
-    h = hashlib.sha256()
-    for path in sorted(_PACKAGE.rglob("*.py")):
-        h.update(str(path.relative_to(_PACKAGE)).encode())
-        h.update(path.read_bytes())
-    for dist in ("jax", "jaxlib", "equinox", "diffrax"):
-        try:
-            h.update(f"{dist}={version(dist)}".encode())
-        except PackageNotFoundError:
-            h.update(f"{dist}=?".encode())
-    return h.hexdigest()
+def _strong(x):
+    """x as an array without a weak type (a Python float: float64), so that a parameter given
+    as a float and the same parameter given as an array meet one compilation."""
+    a = jnp.asarray(x)
+    return jnp.asarray(a, a.dtype) if a.weak_type else a
 
 
 def _key(fn, treedef, leaves, static) -> str | None:
@@ -77,18 +70,8 @@ def _key(fn, treedef, leaves, static) -> str | None:
     baked = repr((str(treedef), jax.tree.structure(static), jax.tree.leaves(static)))
     if " at 0x" in baked:
         return None
-    h = hashlib.sha256()
-    for part in (fn.__module__, fn.__qualname__, environment(), jax.default_backend(), baked,
-                 repr([(x.shape, x.dtype.name) for x in leaves])):
-        h.update(part.encode())
-        h.update(b"\0")
-    return h.hexdigest()[:32]
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    return cache.key("export", [fn.__module__, fn.__qualname__, jax.default_backend(),
+                                baked, repr([(x.shape, x.dtype.name) for x in leaves])])
 
 
 class _Entry(eqx.Module):
@@ -147,8 +130,8 @@ def _store(directory: Path, key: str, exported, skeleton, static) -> None:
     except (pickle.PicklingError, TypeError, AttributeError):
         return
     directory.mkdir(parents=True, exist_ok=True)
-    atomic_write(directory / f"{key}.tree", tree)
-    atomic_write(directory / f"{key}.jaxexport", bytes(exported.serialize()))
+    cache.atomic_write(directory / f"{key}.tree", tree)
+    cache.atomic_write(directory / f"{key}.jaxexport", bytes(exported.serialize()))
 
 
 def exported_jit(fn):
@@ -159,24 +142,25 @@ def exported_jit(fn):
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
-        directory = os.environ.get(ENV)
-        if not directory:
-            return jitted(*args, **kwargs)
         dyn, static = eqx.partition((args, kwargs), _is_input)
         leaves, treedef = jax.tree.flatten(dyn)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
             return jitted(*args, **kwargs)
-        # committed to one device, so that fresh inputs and outputs of earlier calls (which
-        # are committed) meet the same compiled call
-        leaves = [jax.device_put(jnp.asarray(x), jax.local_devices()[0]) for x in leaves]
-        key = _key(fn, treedef, leaves, static)
-        if key is None:
-            return jitted(*args, **kwargs)
-        if key not in entries:
+        # inputs as strongly typed arrays (Python floats included: one compilation serves
+        # every parameter value, with or without the export directory), committed to one
+        # device, so that fresh inputs and outputs of earlier calls (which are committed) meet
+        # the same compiled call
+        leaves = [jax.device_put(_strong(x), jax.local_devices()[0]) for x in leaves]
+        directory = os.environ.get(ENV)
+        key = _key(fn, treedef, leaves, static) if directory else None
+        if key is not None and key not in entries:
             entries[key] = _load(Path(directory), key) or _fresh(Path(directory), key, fn,
                                                                   treedef, static, leaves)
-        entry = entries[key]
-        return jitted(*args, **kwargs) if entry is None else entry(leaves)
+        entry = entries.get(key)
+        if entry is None:
+            a, kw = eqx.combine(jax.tree.unflatten(treedef, leaves), static)
+            return jitted(*a, **kw)
+        return entry(leaves)
 
     return call
 
