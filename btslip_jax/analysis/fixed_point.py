@@ -59,9 +59,10 @@ class Problem(eqx.Module):
 def tolerances(model, tol=None, accept=None):
     """(tol, accept) of Newton: the target on max |P(S) - S| (default max(1e-12, 0.05 rtol),
     the integration noise floor) and the largest residual accepted where Newton stalls
-    (default max(tol, 10 rtol))."""
-    tol = max(1e-12, 0.05 * model.rtol) if tol is None else float(tol)
-    return tol, max(tol, 10 * model.rtol) if accept is None else float(accept)
+    (default max(tol, 10 rtol)). Given values may be traced (`find_gait` passes them as
+    inputs of its compiled solve)."""
+    tol = max(1e-12, 0.05 * model.rtol) if tol is None else tol
+    return tol, jnp.maximum(tol, 10 * model.rtol) if accept is None else accept
 
 
 def _step_jacobian(model, S, U):

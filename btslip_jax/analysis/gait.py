@@ -10,7 +10,6 @@ import numpy as np
 from btslip_jax.analysis.fixed_point import fixed_point, tolerances
 from btslip_jax.constants import CAUSES
 from btslip_jax.simulation.exported import exported_jit
-from btslip_jax.simulation.step import step_map
 from btslip_jax.simulation.walk import walk_jit
 
 
@@ -43,12 +42,20 @@ def initial_guess(model, speed):
     return jnp.array([speed, 1.0905 * model.body.L0, 0.0, np.pi / 2, 0.015])
 
 
-@exported_jit
-def _step(model, S, U):
-    return step_map(model, S, U)
-
-
 _fixed_point = exported_jit(fixed_point)
+
+SAMPLES = 40
+"""Dense samples per phase of the walks that warm a search up and describe a gait."""
+
+
+def _with_gains(model, U):
+    return eqx.tree_at(lambda m: m.controller, model, model.controller.with_gains(U))
+
+
+def _two_steps(model, S, U):
+    """`walk_jit` of two steps from S with gains U, dense: the one compiled walk of a gait
+    search (the warm-up walks it too, so a search compiles this and the Newton solve only)."""
+    return walk_jit(_with_gains(model, U), S, 2, dense=SAMPLES, rule="survive")
 
 
 def find_gait(model, speed=1.0, *, S0=None, U=None, free_gain=None, tol=None, max_iter=30,
@@ -62,9 +69,9 @@ def find_gait(model, speed=1.0, *, S0=None, U=None, free_gain=None, tol=None, ma
     is freed: free_gain (an index into the gains U) is then solved for so that the gait walks
     at `speed` exactly (walk it with `model.controller.with_gains(gait.U)`). Without S0 the
     search starts from a generic upright state and first walks `warmup` steps towards the
-    orbit. tol: bound on max |P(S) - S| (default 0.05 rtol of the model, the integration
-    noise floor). Raises RuntimeError naming the failure cause when a step fails or Newton
-    does not converge.
+    orbit (in walks of two steps, the speed pinned after each). tol: bound on max |P(S) - S|
+    (default 0.05 rtol of the model, the integration noise floor). Raises RuntimeError
+    naming the failure cause when a step fails or Newton does not converge.
     """
     speed = float(speed)
     if not np.isfinite(speed) or speed <= 0:
@@ -75,11 +82,12 @@ def find_gait(model, speed=1.0, *, S0=None, U=None, free_gain=None, tol=None, ma
     U = model.controller.gains() if U is None else jnp.asarray(U, float)
     if free_gain is not None and not 0 <= int(free_gain) < U.shape[0]:
         raise ValueError(f"free_gain must index the {U.shape[0]} gains, got {free_gain!r}")
-    for _ in range(0 if S0 is not None else warmup):  # walk towards the orbit before Newton
-        S1, info = _step(model, S, U)
-        if int(info.cause) != 0:
+    for _ in range(0 if S0 is not None else (warmup + 1) // 2):  # towards the orbit
+        w = _two_steps(model, S, U)
+        S = w.S[int(w.n_steps)]  # the last section reached
+        S = S.at[0].set(speed) if pin else S
+        if int(w.cause) != 0:
             break
-        S = S1.at[0].set(speed) if pin else S1
     fp = _fixed_point(model, S, U, pin_speed=speed if pin else None, free_gain=free_gain,
                       tol=tol, max_iter=max_iter)
     if int(fp.cause) != 0:
@@ -95,11 +103,10 @@ def describe_gait(model, S, U, residual, J):
     """Gait figures at a fixed point S (Float[5]) with gains U and J = dP/dS there."""
     mult = np.linalg.eigvals(J)
     mult = mult[np.argsort(-np.abs(mult))]
-    walker = eqx.tree_at(lambda m: m.controller, model, model.controller.with_gains(U))
-    w = walk_jit(walker, S, 2, dense=40, rule="survive")
+    w = _two_steps(model, S, U)
     info = jax.tree.map(np.asarray, w.info)
     T, t_td, t_to = info.step_time[0], info.t_touchdown[0], info.t_takeoff[0]
-    y = np.asarray(w.trajectory.q[: 3 * 40, 1])
+    y = np.asarray(w.trajectory.q[: 3 * SAMPLES, 1])
     return Gait(
         S=np.asarray(S),
         multipliers=mult,
