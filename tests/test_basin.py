@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from margins import with_margin
 
 import btslip_jax as bj
 from btslip_jax.analysis.basin import GRIDS, basin, sweep_states
@@ -27,14 +28,17 @@ def coarse(tmp_path_factory):
 
 
 def test_cells_equal_single_walks(coarse):
+    """50 random cells, those with a margin (tests/margins.py) compared exactly."""
     b, _ = coarse
     rng = np.random.default_rng(0)
     cells = rng.choice(b.stable.size, 50, replace=False)
     assert 0 < b.stable.sum() < b.stable.size  # the grid has both outcomes
-    for c in cells:
-        i, j = np.unravel_index(c, b.stable.shape)
-        w = walk_jit(MODEL, rotate_trunk(MODEL, S_STAR, b.phi[i], b.phid[j]), 50,
-                     target_speed=1.0)
+    ij = [np.unravel_index(c, b.stable.shape) for c in cells]
+    S0 = np.array([np.asarray(rotate_trunk(MODEL, S_STAR, b.phi[i], b.phid[j])) for i, j in ij])
+    keep = with_margin(MODEL, S0, 1.0)
+    assert keep.sum() >= 45, keep.sum()
+    for (i, j), s0 in zip(np.asarray(ij)[keep], S0[keep], strict=True):
+        w = walk_jit(MODEL, s0, 50, target_speed=1.0)
         assert bool(w.stable) == bool(b.stable[i, j])
         assert int(w.n_steps) == int(b.steps[i, j])
         assert int(w.cause) == int(b.cause[i, j])

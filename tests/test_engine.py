@@ -9,6 +9,7 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from margins import with_margin
 
 import btslip_jax as bj
 from btslip_jax.analysis.basin import GRIDS, paper_grid
@@ -41,10 +42,22 @@ def coarse_cells():
     return S0, walk_cells(MODEL, S0, target_speed=1.0)[0]
 
 
-def compare_with_walks(model, S0, cells, idx, target, rtol):
-    """Every cell in idx: the engine's verdict, steps and cause equal the one-by-one walk's,
-    and the final speed agrees to the solver tolerance (the two integrators take different
-    steps, at the same tolerance)."""
+@pytest.fixture(scope="module")
+def coarse_margin(coarse_cells):
+    """The coarse cells whose outcome has the margin of tests/margins.py."""
+    ok = with_margin(MODEL, coarse_cells[0], 1.0)
+    assert ok.mean() > 0.95, ok.sum()
+    return ok
+
+
+def compare_with_walks(model, S0, cells, idx, target, rtol, min_kept):
+    """Every cell in idx whose outcome has a margin (tests/margins.py; at least min_kept of
+    them): the engine's verdict, steps and cause equal the one-by-one walk's, and the final
+    speed agrees to the solver tolerance (the two integrators take different steps, at the
+    same tolerance)."""
+    idx = np.asarray(idx)
+    idx = idx[with_margin(model, S0[idx], target)]
+    assert len(idx) >= min_kept, idx
     for c in idx:
         w = walk_jit(model, jnp.asarray(S0[c]), 50, target_speed=target)
         assert (int(w.n_steps), int(w.cause), bool(w.stable)) == \
@@ -56,40 +69,48 @@ def compare_with_walks(model, S0, cells, idx, target, rtol):
 def test_engine_equals_walks_200_random_cells():
     S0 = random_starts(200, seed=3)
     cells = walk_cells(MODEL, S0, target_speed=1.0)[0]
-    compare_with_walks(MODEL, S0, cells, range(200), 1.0, 1e-4)
+    compare_with_walks(MODEL, S0, cells, range(200), 1.0, 1e-4, min_kept=190)
 
 
 def test_engine_equals_walks_nmf(nmf_gait):
+    """Includes phi 110 deg, phid 80 deg/s, which ended by 'solver' in walk on an AMD EPYC
+    (the Illinois stagnation fixed in simulation/roots.py) and by 'trunk' in the engine."""
     model = bj.nmf(rtol=1e-6, atol=1e-8)
     S0 = grid_starts(model, nmf_gait.S, (np.radians([70.0, 85.0, 95.0, 110.0]),
                                           np.radians([-100.0, 0.0, 80.0])))
     cells = walk_cells(model, S0, target_speed=nmf_gait.speed)[0]
-    compare_with_walks(model, S0, cells, range(len(S0)), nmf_gait.speed, 1e-4)
+    compare_with_walks(model, S0, cells, range(len(S0)), nmf_gait.speed, 1e-4, min_kept=10)
 
 
-def assert_same_walks(a, b):
-    """Identical verdicts, steps and causes; the states agree to a tenth of the solver's
-    tolerance (rtol 1e-6, atol 1e-8): XLA's arithmetic differs in the last bits between batch
-    widths, and an adaptive step taken differently carries that on (seen: 2e-11)."""
+def assert_same_walks(a, b, keep=None):
+    """Identical verdicts, steps and causes on the cells `keep` (Bool[N], default all: cells
+    with a margin, tests/margins.py); their states agree to a tenth of the solver's tolerance
+    (rtol 1e-6, atol 1e-8): XLA's arithmetic differs in the last bits between batch widths,
+    and an adaptive step taken differently carries that on (seen: 2e-11)."""
+    keep = slice(None) if keep is None else np.asarray(keep)
     for key in ("steps", "cause", "stable"):
-        np.testing.assert_array_equal(np.asarray(getattr(a, key)), np.asarray(getattr(b, key)))
-    np.testing.assert_allclose(np.asarray(a.S), np.asarray(b.S), rtol=1e-7, atol=1e-9)
+        np.testing.assert_array_equal(np.asarray(getattr(a, key))[keep],
+                                      np.asarray(getattr(b, key))[keep])
+    np.testing.assert_allclose(np.asarray(a.S)[keep], np.asarray(b.S)[keep], rtol=1e-7,
+                               atol=1e-9)
 
 
-def test_result_independent_of_lanes_and_slots(coarse_cells):
+def test_result_independent_of_lanes_and_slots(coarse_cells, coarse_margin):
     """Few lanes and one event slot (lanes wait for slots, refill one by one): the same walks,
-    as every lane's walk depends on its own start state only. (The cells of `basin` equal
-    one-by-one walks: tests/test_basin.py.)"""
+    as every lane's walk depends on its own start state only (on the cells with a margin:
+    the batch width changes the last bits). (The cells of `basin` equal one-by-one walks:
+    tests/test_basin.py.)"""
     S0, cells = coarse_cells
     narrow = walk_cells(MODEL, S0, target_speed=1.0, lanes=8, event_slots=1, refill_slots=1)[0]
     assert narrow.waits.sum() > 0
-    assert_same_walks(cells, narrow)
+    assert_same_walks(cells, narrow, coarse_margin)
 
 
-def test_rules_equal_walk(coarse_cells):
-    """Every stability reading: the engine's verdict is walk's rule on walk's speeds."""
+def test_rules_equal_walk(coarse_cells, coarse_margin):
+    """Every stability reading: the engine's verdict is walk's rule on walk's speeds (cells
+    with a margin)."""
     S0, cells = coarse_cells
-    idx = np.concatenate([np.flatnonzero(cells.steps == 50)[:8], [0]])
+    idx = np.concatenate([np.flatnonzero((cells.steps == 50) & coarse_margin)[:8], [0]])
     walks = [walk_jit(MODEL, jnp.asarray(S0[c]), 50, target_speed=1.0) for c in idx]
     verdicts = set()
     for rule in RULES:

@@ -1,0 +1,35 @@
+"""Test starts with a margin: walks whose outcome is a property of the start, not of the
+CPU's last bits.
+
+Two integrators (or one integrator at two batch widths) differ in the last bits of their
+arithmetic, and so do two CPUs running the same program (XLA generates other code for AVX2
+and AVX-512). A walk that starts within about 1e-9 of a change of verdict (a trunk that just
+reaches its limit, a take-off just after the hip passes the foot) then ends differently on
+different machines, and a test that compares two paths there would pass or fail by machine.
+The rule of the test suite: a start is compared exactly (verdict, steps and cause) only if the
+engine gives it the same outcome at S0 +- `EPS` in each of its five components; every test
+that filters also asserts that most of its starts pass the filter, so it cannot become empty.
+"""
+
+import numpy as np
+
+from btslip_jax.simulation.engine import walk_cells
+
+EPS = 1e-7
+"""The margin: an absolute perturbation of each section component (m/s, m, m/s, rad, rad/s),
+about 1e8 times the rounding of the states and 10 times the tolerance of the solvers' event
+location."""
+
+
+def with_margin(model, S0, target, steps=50, eps=EPS):
+    """Bool[N]: rows of S0 (Float[N 5]) whose (steps, cause, stable) from the engine are the
+    same at the 10 starts S0 +- eps e_i."""
+    S0 = np.asarray(S0, float)
+    n = len(S0)
+    offsets = np.concatenate([np.eye(5), -np.eye(5)]) * eps
+    near = (S0[:, None, :] + offsets[None]).reshape(-1, 5)
+    cells = walk_cells(model, np.concatenate([S0, near]), steps=steps, target_speed=target,
+                       progress=False)[0]
+    out = np.stack([np.asarray(cells.steps), np.asarray(cells.cause),
+                    np.asarray(cells.stable)], 1)
+    return np.all(out[n:].reshape(n, 10, 3) == out[:n, None], axis=(1, 2))
