@@ -7,19 +7,19 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from btslip_jax.mechanics.legs import leg
 from btslip_jax.simulation import rk
 from btslip_jax.simulation.dynamics import (
     Phase,
+    contact,
+    failure_margin,
     foot_placement,
-    margins,
-    section_gap,
+    no_midstance,
+    primary,
     start_of_step,
     state_to_section,
     swing_foot_x,
-    takeoff_load,
     touchdown_gap,
     vector_field,
 )
@@ -27,7 +27,6 @@ from btslip_jax.simulation.roots import chebyshev_points, interpolant_root
 
 NODES = chebyshev_points(9)
 """Where an event condition is sampled in the step that crossed it (`roots`)."""
-_MARGIN_CAUSE = np.array([1, 2, 2, 3])
 
 
 class Config(NamedTuple):
@@ -81,9 +80,7 @@ class Lane(NamedTuple):
 
 
 def _phase_args(model, ln: Lane) -> Phase:
-    p = ln.phase
-    contact = (jnp.where(p < 2, 1.0, 0.0), jnp.where(p > 0, 1.0, 0.0))
-    return Phase(model.controller.with_gains(ln.U), ln.foot, contact, ln.td)
+    return Phase(model.controller.with_gains(ln.U), ln.foot, contact(ln.phase), ln.td)
 
 
 def _field(model, ph: Phase):
@@ -100,26 +97,12 @@ def _field(model, ph: Phase):
     return f, solve
 
 
-def _primary(body, y, t, ph: Phase, p):
-    """The ending condition of the lane's phase p (`dynamics.primary`, p traced)."""
-    return jnp.where(p == 0, touchdown_gap(body, y[0]),
-                     jnp.where(p == 1, takeoff_load(body, y, t, ph), section_gap(body, y[0], ph)))
-
-
-def _failure(body, q, ph: Phase, p):
-    """(smallest failure margin, its cause code) in phase p (`dynamics.failure_margin`)."""
-    lg = leg(body, q, jnp.where(p == 0, ph.foot[0], ph.foot[1]))
-    m = margins(body, q, lg)
-    m = m.at[3].set(jnp.where(p == 1, jnp.inf, m[3]))
-    return jnp.min(m), jnp.asarray(_MARGIN_CAUSE)[jnp.argmin(m)]
-
-
 def _conditions(model, method, ln: Lane) -> Lane:
     """f (FSAL methods), g and m of a lane at its (t, y, phase)."""
     ph = _phase_args(model, ln)
     f = _field(model, ph)[0](ln.t, ln.y) if method.fsal else ln.f
-    m, _ = _failure(model.body, ln.y[0], ph, ln.phase)
-    return ln._replace(f=f, g=_primary(model.body, ln.y, ln.t, ph, ln.phase), m=m)
+    m, _ = failure_margin(model.body, ln.y[0], ph, ln.phase)
+    return ln._replace(f=f, g=primary(ln.phase, model.body, ln.y, ln.t, ph), m=m)
 
 
 def step_gains(model, S):
@@ -145,7 +128,7 @@ def start_walk(model, method, proto: Lane, S0, clock0, cell, target, tol):
     ln = ln._replace(v_prev=S0[0], run=jnp.zeros_like(proto.run),
                      inband=jnp.abs(S0[0] - target) <= tol)
     ln = _conditions(model, method, ln)
-    _, c0 = _failure(model.body, ln.y[0], _phase_args(model, ln), ln.phase)
+    _, c0 = failure_margin(model.body, ln.y[0], _phase_args(model, ln), ln.phase)
     return ln._replace(cause=jnp.where(ln.m <= 0, c0, 0))
 
 
@@ -170,11 +153,9 @@ def trial(model, method, ln: Lane) -> Trial:
     att = rk.attempt(method, f, solve, ln.t, ln.y, f0, h, model.rtol, model.atol)
     accepted = att.err < 1.0
     factor = rk.step_factor(att.err, accepted)
-    g1 = _primary(model.body, att.y1, ln.t + h, ph, ln.phase)
-    m1, cause1 = _failure(model.body, att.y1[0], ph, ln.phase)
-    up = (ln.g <= 0) & (g1 > 0)
-    down = (ln.g > 0) & (g1 <= 0)
-    fired = accepted & jnp.where(ln.phase == 2, up, down)
+    g1 = primary(ln.phase, model.body, att.y1, ln.t + h, ph)
+    m1, cause1 = failure_margin(model.body, att.y1[0], ph, ln.phase)
+    fired = accepted & (ln.g > 0) & (g1 <= 0)
     failed = accepted & (ln.m > 0) & (m1 <= 0)
     return Trial(att, h, accepted, factor, g1, m1, cause1, fired, failed)
 
@@ -199,8 +180,8 @@ def at_event(model, method, ln: Lane, tr: Trial, target, tol) -> Lane:
 
     def cond(theta):
         y = rk.dense(method, ln.y, att.k, h, theta)
-        g = _primary(body, y, ln.t + theta * h, ph, p)
-        return jnp.where(by_fail, _failure(body, y[0], ph, p)[0], g)
+        g = primary(p, body, y, ln.t + theta * h, ph)
+        return jnp.where(by_fail, failure_margin(body, y[0], ph, p)[0], g)
 
     x, w = NODES
     values = jax.vmap(cond)(jnp.asarray(x))
@@ -211,14 +192,14 @@ def at_event(model, method, ln: Lane, tr: Trial, target, tol) -> Lane:
     y = rk.dense(method, ln.y, att.k, h, theta)
     t = ln.t + theta * h
     q = y[0]
-    m_ev, c_ev = _failure(body, q, ph, p)
+    m_ev, c_ev = failure_margin(body, q, ph, p)
     fail = by_fail | (m_ev < 0)
     at = ln._replace(y=y, t=t, t_phase=t, tries=jnp.zeros_like(ln.tries))
 
     touchdown = at._replace(phase=jnp.ones_like(p), foot=(ln.foot[0], foot_placement(body, q)),
                             td=(ln.td[0], ph.controller.touchdown_clock(t, ln.clock)))
     takeoff = at._replace(phase=jnp.full_like(p, 2))
-    past = section_gap(body, q, ph) > 0  # take-off after the hip passed the new foot
+    past = no_midstance(body, q, ph)
 
     S = state_to_section(q)
     v = S[0]

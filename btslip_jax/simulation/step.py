@@ -1,11 +1,15 @@
-"""One walking step as a chain of three event-terminated diffrax solves (differentiable).
+"""One walking step as three event-terminated diffrax solves of one traced phase solve
+(differentiable).
 
-The phases, their events and resets are those of `btslip_jax.simulation.dynamics`. Every phase is a
-solve with real-valued event conditions and a bracketed root finder
-(`btslip_jax.simulation.roots.Illinois`, differentiable through optimistix's implicit adjoint),
-so event times and everything after them are differentiable by `jax.jacfwd` (and by
-`jax.grad` with `adjoint="reverse"`). Failures end a phase through their own event; a failed
-lane runs every later phase with zero length, so it costs nothing under vmap.
+The phases, their events and resets are those of `btslip_jax.simulation.dynamics`. A step is a
+`lax.scan` over the phase index p = 0, 1, 2 of one solve (`solve_phase`, traced and compiled
+once for the three phases: the phase-specific parts, contact flags, ending condition and
+failure margins, take p as a traced value), followed by the phase's reset. Every solve has
+real-valued event conditions and a bracketed root finder (`btslip_jax.simulation.roots.Illinois`,
+differentiable through optimistix's implicit adjoint), so event times and everything after
+them are differentiable by `jax.jacfwd` (and by `jax.grad` with `adjoint="reverse"`). Failures
+end a phase through their own event; a failed lane runs every later phase with zero length, so
+it costs nothing under vmap.
 """
 
 from typing import NamedTuple
@@ -18,14 +22,12 @@ import optimistix as optx
 
 from btslip_jax.simulation.dynamics import (
     CAUSES,
-    CONTACT,
-    PRIMARY_UP,
-    STANCE,
     Phase,
+    contact,
     failure_margin,
     foot_placement,
+    no_midstance,
     primary,
-    section_gap,
     start_of_step,
     state_to_section,
     swing_foot_x,
@@ -33,12 +35,13 @@ from btslip_jax.simulation.dynamics import (
     vector_field,
 )
 from btslip_jax.simulation.roots import Illinois
+from btslip_jax.simulation.trajectory import sample_phase
 
 __all__ = ["CAUSES", "StepInfo", "step", "step_map", "check_section_state", "default_clock"]
 
 
 def _term(t, y, args):
-    body, ph = args
+    body, ph, _ = args
     (dq, dz), power = vector_field(body, y[:2], t, ph)
     return dq, dz, power
 
@@ -49,33 +52,37 @@ def _state_norm(y):
     return optx.rms_norm(y[:2])
 
 
-def _conditions(p):
-    def cond_primary(t, y, args, **kw):
-        body, ph = args
-        return primary(p, body, y[:2], t, ph)
+def _cond_primary(t, y, args, **kw):
+    body, ph, p = args
+    return primary(p, body, y[:2], t, ph)
 
-    def cond_fail(t, y, args, **kw):
-        body, ph = args
-        return failure_margin(body, y[0], ph, STANCE[p])[0]
 
-    return cond_primary, cond_fail
+def _cond_fail(t, y, args, **kw):
+    body, ph, p = args
+    return failure_margin(body, y[0], ph, p)[0]
+
+
+EVENT = dfx.Event((_cond_primary, _cond_fail), root_finder=Illinois(rtol=1e-12, atol=1e-12),
+                  direction=(False, False))
+"""The end of a phase: its primary condition or its failure margin crossing zero downward."""
 
 
 class PhaseResult(NamedTuple):
+    """End time (s), end state y = (q, z, e) and cause code of one phase; its samples (None
+    unless asked for)."""
+
     t: jnp.ndarray
     y: tuple
     cause: jnp.ndarray
-    sol: dfx.Solution
-    ph: Phase
+    samples: tuple | None
 
 
-def solve_phase(model, p, y0, t0, ph: Phase, skip, dense=False):
-    """Integrate phase p (0, 1, 2 of `dynamics`) from (t0, y0 = (q, z, e)) until its event,
-    a failure, or the time limit. skip: if true the phase has zero length (event at t0).
-    Returns the end time and state, the cause code, and the diffrax solution."""
+def solve_phase(model, p, y0, t0, ph: Phase, skip, samples=0):
+    """Integrate phase p (traced int: 0, 1, 2 of `dynamics`) from (t0, y0 = (q, z, e)) until
+    its event, a failure, or the time limit. skip: if true the phase has zero length (event at
+    t0). samples: if > 0, that many dense samples of the phase (`trajectory.sample_phase`).
+    Returns a PhaseResult; a failed phase returns its start (t0, y0) with the cause."""
     body = model.body
-    event = dfx.Event(_conditions(p), root_finder=Illinois(rtol=1e-12, atol=1e-12),
-                      direction=(PRIMARY_UP[p], False))
     t1 = jnp.where(skip, t0, t0 + model.max_phase_time)
     adjoint = dfx.ForwardMode() if model.adjoint == "forward" else dfx.RecursiveCheckpointAdjoint()
     sol = dfx.diffeqsolve(
@@ -85,17 +92,17 @@ def solve_phase(model, p, y0, t0, ph: Phase, skip, dense=False):
         t1,
         None,
         y0,
-        args=(body, ph),
+        args=(body, ph, p),
         stepsize_controller=dfx.PIDController(rtol=model.rtol, atol=model.atol,
                                               norm=_state_norm),
-        event=event,
-        saveat=dfx.SaveAt(t1=True, dense=dense),
+        event=EVENT,
+        saveat=dfx.SaveAt(t1=True, dense=samples > 0),
         max_steps=model.max_steps,
         throw=False,
         adjoint=adjoint,
     )
     y_end = jax.tree.map(lambda a: a[-1], sol.ys)
-    marg, worst = failure_margin(body, y_end[0], ph, STANCE[p])
+    marg, worst = failure_margin(body, y_end[0], ph, p)
     by_event = jnp.where(sol.event_mask[0], 0, worst)
     fired = sol.event_mask[0] | sol.event_mask[1]
     ok = sol.result == dfx.RESULTS.successful
@@ -104,8 +111,10 @@ def solve_phase(model, p, y0, t0, ph: Phase, skip, dense=False):
     # Earliest wins: a failure already visible at the primary event's state counts.
     cause = jnp.where((cause == 0) & ~skip & (marg < 0), worst, cause)
     bad = cause != 0
+    t_end = jnp.where(bad, t0, sol.ts[-1])
     y_end = jax.tree.map(lambda a, b: jnp.where(bad, a, b), y0, y_end)
-    return PhaseResult(jnp.where(bad, t0, sol.ts[-1]), y_end, cause, sol, ph)
+    parts = sample_phase(body, sol, t0, t_end, y_end, ph, samples) if samples else None
+    return PhaseResult(t_end, y_end, cause, parts)
 
 
 class StepInfo(NamedTuple):
@@ -125,56 +134,70 @@ def default_clock(model):
     return jnp.asarray(model.controller.section_clock(), float)
 
 
-def step(model, S, U=None, clock=None, push=None, alive=True, dense=False):
-    """One step of the map P(S, U) with its phase solutions.
+class _Between(NamedTuple):
+    """What passes from one phase to the next: y = (q, z, e) at time t (s), feet x (m) and
+    touchdown times (s) of legs a, b, and the cause so far."""
+
+    y: tuple
+    t: jnp.ndarray
+    foot: tuple
+    td: tuple
+    cause: jnp.ndarray
+
+
+def step(model, S, U=None, clock=None, push=None, alive=True, samples=0):
+    """One step of the map P(S, U), and its dense samples.
 
     S: Float[5] section state (xd m/s, y m, yd m/s, phi rad, phid rad/s). U: this step's
     controller gains (None: the model's). clock: the stance leg's clock (s since its touchdown,
     as the controller counts it; see `AbstractController`).
     push: None or the trunk rate phid (rad/s) set at this step's touchdown (NaN: no push).
     alive: false runs a zero-length step (for lanes that have already failed).
-    Returns (S_next, StepInfo, phases) where phases holds the three PhaseResults.
+    samples: dense samples per phase (0: none).
+    Returns (S_next, StepInfo, samples of the three phases stacked: `sample_phase`'s arrays
+    with a leading axis of 3, or None).
     """
     body = model.body
     ctrl = model.controller if U is None else model.controller.with_gains(U)
     clock = default_clock(model) if clock is None else clock
     S = jnp.asarray(S, float)
     q0, z0 = start_of_step(body, ctrl, S)
-    y0 = (q0, z0, jnp.zeros(()))
+    zero = jnp.zeros_like(q0.y)
     dead = jnp.logical_not(alive)
+    push = jnp.nan if push is None else push
 
-    ph1 = Phase(ctrl, (0.0, swing_foot_x(body, q0)), CONTACT[0], (-clock, 0.0))
-    skip1 = dead | (touchdown_gap(body, q0) <= 0)
-    r1 = solve_phase(model, 0, y0, 0.0, ph1, skip1, dense)
-    q1 = r1.y[0]
-    x_b = foot_placement(body, q1)
-    if push is not None:
-        q1 = q1._replace(phid=jnp.where(jnp.isnan(push), q1.phid, push))
-    y1 = (q1, r1.y[1], r1.y[2])
+    def phase(c: _Between, p):
+        ph = Phase(ctrl, c.foot, contact(p), c.td)
+        q = c.y[0]
+        fresh = ~dead & (c.cause == 0)
+        starts_over = jnp.where(p == 0, touchdown_gap(body, q) <= 0,  # foot already down
+                                (p == 2) & no_midstance(body, q, ph))
+        r = solve_phase(model, p, c.y, c.t, ph, ~fresh | starts_over, samples)
+        cause = jnp.where(fresh, jnp.where((p == 2) & starts_over, 6, r.cause), c.cause)
+        # the reset at touchdown (the end of phase 0): the new foot, the push
+        q1 = r.y[0]
+        down = p == 0
+        x_b = jnp.where(down, foot_placement(body, q1), c.foot[1])
+        q1 = q1._replace(phid=jnp.where(down & ~jnp.isnan(push), push, q1.phid))
+        td_b = jnp.where(down, ctrl.touchdown_clock(r.t, clock), c.td[1])
+        nxt = _Between((q1,) + tuple(r.y[1:]), r.t, (c.foot[0], x_b), (c.td[0], td_b), cause)
+        return nxt, (r.t, r.samples)
 
-    dead2 = dead | (r1.cause != 0)
-    ph2 = Phase(ctrl, (0.0, x_b), CONTACT[1], (-clock, ctrl.touchdown_clock(r1.t, clock)))
-    r2 = solve_phase(model, 1, y1, r1.t, ph2, dead2, dense)
-
-    dead3 = dead2 | (r2.cause != 0)
-    ph3 = ph2._replace(contact=CONTACT[2])
-    past = section_gap(body, r2.y[0], ph3) > 0  # hip already past the new foot
-    r3 = solve_phase(model, 2, r2.y, r2.t, ph3, dead3 | past, dense)
-    cause = jnp.where(dead, 0, jnp.where(r1.cause != 0, r1.cause, jnp.where(
-        r2.cause != 0, r2.cause, jnp.where(past & ~dead3, 6, r3.cause))))
-
-    S_next = state_to_section(r3.y[0])
+    first = _Between((q0, z0, zero), zero, (zero, swing_foot_x(body, q0)), (-clock, zero),
+                     jnp.zeros((), int))
+    last, (t_end, parts) = jax.lax.scan(phase, first, jnp.arange(3))
+    t3 = last.t
     info = StepInfo(
-        cause=cause,
-        step_time=r3.t,
-        step_length=x_b,
-        t_touchdown=r1.t,
-        t_takeoff=r2.t,
-        hip_energy=r3.y[2],
-        clock=ctrl.next_clock(clock, r3.t, r3.t - ph2.td[1]),
+        cause=last.cause,
+        step_time=t3,
+        step_length=last.foot[1],
+        t_touchdown=t_end[0],
+        t_takeoff=t_end[1],
+        hip_energy=last.y[2],
+        clock=ctrl.next_clock(clock, t3, t3 - last.td[1]),
     )
-    S_next = jnp.where((cause != 0) | dead, S, S_next)
-    return S_next, info, (r1, r2, r3)
+    S_next = jnp.where((last.cause != 0) | dead, S, state_to_section(last.y[0]))
+    return S_next, info, parts
 
 
 SECTION_FIELDS = ("xd", "y", "yd", "phi", "phid")

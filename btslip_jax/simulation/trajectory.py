@@ -36,35 +36,36 @@ def _neural_array(z, n):
     return jnp.stack(leaves, -1) if leaves else jnp.zeros((n, 0))
 
 
-def sample_step(model, phases, t_offset, x_offset, k, n):
-    """Sample the three phases of step k (n points each) into world-frame arrays."""
-    body = model.body
+def sample_phase(body, sol, t0, t_end, y_end, ph, n):
+    """n samples of one phase, t0 to t_end (s, on the step's clock), from its dense diffrax
+    solution `sol` (a phase of zero length repeats its end state y_end = (q, z, e)). Returns
+    (t, q, grf, tau, phi_h, power, contact, foot, z) in the step's frame, legs a, b."""
+    ts = jnp.linspace(t0, t_end, n)
+    moved = t_end > t0
+    ys = jax.vmap(lambda t: jax.tree.map(lambda a, b: jnp.where(moved, a, b),
+                                         sol.evaluate(t), y_end))(ts)
 
-    def one(r):
-        sol, ph = r.sol, r.ph
-        t0 = sol.t0
-        ts = jnp.linspace(t0, r.t, n)
-        moved = r.t > t0
-        ys = jax.vmap(lambda t: jax.tree.map(lambda a, b: jnp.where(moved, a, b),
-                                             sol.evaluate(t), r.y))(ts)
+    def at(t, y):
+        q, z, _ = y
+        legs, tau, f = forces(body, q, z, t, ph)
+        return (jnp.stack(tau), jnp.stack([jnp.stack(fi) for fi in f]),
+                jnp.stack([lg.phi_h for lg in legs]),
+                jnp.stack([lg.phid_h * ti for lg, ti in zip(legs, tau, strict=True)]))
 
-        def at(t, y):
-            q, z, _ = y
-            legs, tau, f = forces(body, q, z, t, ph)
-            return (jnp.stack(tau), jnp.stack([jnp.stack(fi) for fi in f]),
-                    jnp.stack([lg.phi_h for lg in legs]),
-                    jnp.stack([lg.phid_h * ti for lg, ti in zip(legs, tau, strict=True)]))
+    tau, grf, phi_h, power = jax.vmap(at)(ts, ys)
+    q, z = ys[0], ys[1]
+    z_arr = jnp.stack([_neural_array(zi, n) for zi in z], 1)
+    return (ts, q.stack(), grf, tau, phi_h, power,
+            jnp.broadcast_to(jnp.stack(ph.contact), (n, 2)),
+            jnp.broadcast_to(jnp.stack(ph.foot), (n, 2)), z_arr)
 
-        tau, grf, phi_h, power = jax.vmap(at)(ts, ys)
-        q, z = ys[0], ys[1]
-        z_arr = jnp.stack([_neural_array(zi, n) for zi in z], 1)
-        return (ts, q.stack(), grf, tau, phi_h, power,
-                jnp.broadcast_to(jnp.stack(ph.contact), (n, 2)),
-                jnp.broadcast_to(jnp.stack(ph.foot), (n, 2)), z_arr)
 
-    parts = [one(r) for r in phases]
-    cols = (jnp.concatenate(p) for p in zip(*parts, strict=True))
-    t, q, grf, tau, phi_h, power, contact, foot, z = cols
+def sample_step(parts, t_offset, x_offset, k):
+    """The samples of step k (`sample_phase`'s arrays of its three phases, stacked on a
+    leading axis) as a world-frame Trajectory: time from the walk's start, x from its first
+    foot, legs by physical leg."""
+    t, q, grf, tau, phi_h, power, contact, foot, z = (
+        a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]) for a in parts)
     swap = (k % 2) == 1  # local leg 0 is physical leg k % 2
 
     def phys(a):

@@ -77,11 +77,11 @@ def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None,
         S, clk, alive, t, x, cause = carry
         k, push = xs
         U = model.controller.gains() if model.policy is None else model.policy(S)
-        S1, info, phases = step(model, S, U, clk, push, alive, dense=dense > 0)
+        S1, info, parts = step(model, S, U, clk, push, alive, samples=dense)
         ok = alive & (info.cause == 0)
         out = (S1, info, U, t + info.step_time * ok, ok)
         if dense:
-            out = out + (sample_step(model, phases, t, x, k, dense),)
+            out = out + (sample_step(parts, t, x, k),)
         new = (S1, jnp.where(ok, info.clock, clk), ok, t + info.step_time * ok,
                x + info.step_length * ok, jnp.where(alive & ~ok, info.cause, cause))
         return new, out
