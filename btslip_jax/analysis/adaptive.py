@@ -7,6 +7,7 @@ import numpy as np
 from btslip_jax.analysis.gait import find_gait
 from btslip_jax.analysis.linearize import linearize
 from btslip_jax.analysis.lqr import dlqr_checked
+from btslip_jax.mechanics.checks import check_field
 from btslip_jax.mechanics.model import nmf, replace
 
 GAIN_RANGE = (0.1, 3.0)
@@ -17,7 +18,8 @@ the reflex stays excitatory; bounded, so one bad step cannot saturate the muscle
 class LQRPolicy(eqx.Module):
     """U_k = clip(U* - K (S_k - S*), lo, hi) (eq. 2.22), evaluated at each mid-stance.
 
-    K: Float[m 5]; S_star: Float[5]; U_star, lo, hi: Float[m] (1/N for nmF gains).
+    K: Float[m 5]; S_star: Float[5]; U_star, lo, hi: Float[m] (1/N for nmF gains). Every
+    array must be finite (checked at construction, `mechanics.checks`; traced values are not).
     """
 
     K: jnp.ndarray
@@ -25,6 +27,10 @@ class LQRPolicy(eqx.Module):
     U_star: jnp.ndarray
     lo: jnp.ndarray
     hi: jnp.ndarray
+
+    def __check_init__(self):
+        for name in ("K", "S_star", "U_star", "lo", "hi"):
+            check_field("LQRPolicy", name, getattr(self, name))
 
     def __call__(self, S):
         return jnp.clip(self.U_star - self.K @ (S - self.S_star), self.lo, self.hi)
@@ -42,8 +48,7 @@ def with_lqr(model, gait=None, Q=None, R=None, gain_range=GAIN_RANGE):
     U = jnp.asarray(gait.U)
     policy = LQRPolicy(K=jnp.asarray(K), S_star=jnp.asarray(gait.S), U_star=U,
                        lo=gain_range[0] * U, hi=gain_range[1] * U)
-    adaptive = eqx.tree_at(lambda m: m.policy, model, policy, is_leaf=lambda x: x is None)
-    return replace(adaptive, name=f"adaptive_{model.name}"), gait, lin, np.asarray(K)
+    return replace(model, policy=policy, name=f"adaptive_{model.name}"), gait, lin, np.asarray(K)
 
 
 def adaptive_nmf(Q=None, R=None, *, model=None, gait=None, **overrides):

@@ -5,6 +5,8 @@ from typing import NamedTuple
 import equinox as eqx
 import jax.numpy as jnp
 
+from btslip_jax.mechanics.checks import check_field
+
 
 class BodyState(NamedTuple):
     """Mechanical state q = (x, y, phi, xd, yd, phid) of the trunk (paper §2.1.1).
@@ -29,16 +31,25 @@ class BodyState(NamedTuple):
 class Body(eqx.Module):
     """Mechanical parameters of the BTSLIP walker (paper Table 2); SI units.
 
-    Every field is a differentiable leaf.
+    Every field is a differentiable leaf. Checked at construction (`checks`; a ValueError
+    names the field): all finite, m, J, L0, g, k_N > 0, r_h in [0, 0.5) m, mu in [0, 1].
+    Traced values (inside jit, vmap, grad) are not checked.
     """
 
-    m: float = 80.0  # trunk mass, kg
-    J: float = 4.6  # trunk moment of inertia about the CoM, kg m^2
-    r_h: float = 0.1  # hip to CoM distance, m
-    L0: float = 1.0  # leg rest length, m
-    g: float = 9.81  # gravitational acceleration, m/s^2
-    mu: float = 0.34  # VBLA weighting (eq. 2.14), dimensionless
-    k_N: float = 40.0  # normalized leg stiffness k L0 / (m g), dimensionless
+    m: float = 80.0  # trunk mass, kg, > 0
+    J: float = 4.6  # trunk moment of inertia about the CoM, kg m^2, > 0
+    r_h: float = 0.1  # hip to CoM distance, m, in [0, 0.5)
+    L0: float = 1.0  # leg rest length, m, > 0
+    g: float = 9.81  # gravitational acceleration, m/s^2, > 0
+    mu: float = 0.34  # VBLA weighting (eq. 2.14), dimensionless, in [0, 1]
+    k_N: float = 40.0  # normalized leg stiffness k L0 / (m g), dimensionless, > 0
+
+    def __check_init__(self):
+        for name, unit in (("m", "kg"), ("J", "kg m^2"), ("L0", "m"), ("g", "m/s^2"),
+                           ("k_N", "")):
+            check_field("Body", name, getattr(self, name), 0.0, lo_open=True, unit=unit)
+        check_field("Body", "r_h", self.r_h, 0.0, 0.5, hi_open=True, unit="m")
+        check_field("Body", "mu", self.mu, 0.0, 1.0)
 
     @property
     def k(self):

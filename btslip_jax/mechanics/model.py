@@ -1,11 +1,14 @@
 """A walking model: body, hip controller, optional step-to-step policy and solver settings."""
 
+import dataclasses
+
 import equinox as eqx
 import jax.numpy as jnp
-import numpy as np
 
 from btslip_jax.mechanics.body import Body
+from btslip_jax.mechanics.checks import FieldError, check_choice, check_field
 from btslip_jax.mechanics.controllers import FMCH, NMF, AbstractController, VirtualPivot
+from btslip_jax.mechanics.muscle import Muscle
 
 
 class Model(eqx.Module):
@@ -16,6 +19,11 @@ class Model(eqx.Module):
     speed of the stability rule, m/s. The solver settings are static (changing them recompiles):
     rtol/atol of the adaptive Tsit5 step, the time limit of one phase (s), the step budget of one
     phase, and the autodiff mode ("forward": jacfwd/jvp work; "reverse": jax.grad works).
+
+    Checked at construction (`checks`; a ValueError names the field and its range): speed,
+    rtol, atol, max_phase_time finite and > 0; max_steps an integer >= 1; adjoint one of
+    `ADJOINTS`; policy None or callable. The body and the controller check their own fields
+    when they are built. Traced values (inside jit, vmap, grad) are not checked.
     """
 
     body: Body
@@ -29,39 +37,118 @@ class Model(eqx.Module):
     max_steps: int = eqx.field(static=True, default=4096)
     adjoint: str = eqx.field(static=True, default="forward")
 
-
-_BODY_KEYS = ("m", "J", "r_h", "L0", "g", "mu", "k_N")
-_SOLVER_KEYS = ("rtol", "atol", "max_phase_time", "max_steps", "adjoint", "speed")
-_POSITIVE = ("m", "J", "L0", "g", "k_N", "rtol", "atol", "max_phase_time", "max_steps", "speed")
-
-
-def _check_finite(name, value):
-    a = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+    def __check_init__(self):
+        for name, unit in (("speed", "m/s"), ("rtol", ""), ("atol", ""),
+                           ("max_phase_time", "s")):
+            check_field("Model", name, getattr(self, name), 0.0, lo_open=True, unit=unit)
+        check_field("Model", "max_steps", self.max_steps, 1, integer=True)
+        check_choice("Model", "adjoint", self.adjoint, ADJOINTS)
+        if self.policy is not None and not callable(self.policy):
+            raise FieldError("Model", "policy", "None or a callable U = policy(S)", self.policy)
 
 
-def _split(overrides, keys):
-    return {k: overrides.pop(k) for k in list(overrides) if k in keys}
+ADJOINTS = ("forward", "reverse")
+"""Model.adjoint: "forward" (jacfwd/jvp through the solver) or "reverse" (jax.grad)."""
+
+_MODEL_KEYS = frozenset(f.name for f in dataclasses.fields(Model))
+_BODY_KEYS = frozenset(f.name for f in dataclasses.fields(Body))
+_MUSCLE_KEYS = frozenset(f.name for f in dataclasses.fields(Muscle)
+                         if not f.metadata.get("static", False))
+_FACTORY_EXCLUDED = frozenset({"body", "controller", "policy", "name"})
 
 
-def _validate(body_kw, solver_kw):
-    for name, value in {**body_kw, **solver_kw}.items():
-        if name == "adjoint":
-            if value not in ("forward", "reverse"):
-                raise ValueError(f"adjoint must be 'forward' or 'reverse', got {value!r}")
-            continue
-        _check_finite(name, value)
-        if name in _POSITIVE and not float(np.min(value)) > 0:
-            raise ValueError(f"{name} must be > 0, got {value!r}")
-    if "r_h" in body_kw and not 0 <= float(body_kw["r_h"]) < 0.5:
-        raise ValueError(f"r_h must be in [0, 0.5) m, got {body_kw['r_h']!r}")
-    if "mu" in body_kw and not 0 <= float(body_kw["mu"]) <= 1:
-        raise ValueError(f"mu must be in [0, 1], got {body_kw['mu']!r}")
+def _keys(module):
+    return {f.name for f in dataclasses.fields(module)}
 
 
-def _make(name, controller, body_kw, solver_kw):
-    return Model(body=Body(**body_kw), controller=controller, name=name, **solver_kw)
+def _muscles(controller):
+    """The controller's Muscle fields by name (NMF: RF, HAM)."""
+    return {k: getattr(controller, k) for k in sorted(_keys(controller))
+            if isinstance(getattr(controller, k), Muscle)}
+
+
+def _route(model, changes, excluded=frozenset()):
+    """Split `changes` by the module they belong to: (Model fields, Body fields, controller
+    fields, {muscle name: muscle fields}, unknown keys). A MUSCLE_FIELD key wins over the same
+    bare muscle field."""
+    top, body, ctrl, both, unknown = {}, {}, {}, {}, []
+    controller = changes.get("controller", model.controller)
+    muscles = _muscles(controller)
+    per = {m: {} for m in muscles}
+    for key, value in changes.items():
+        head, _, field = key.partition("_")
+        if key in excluded:
+            unknown.append(key)
+        elif key in _MODEL_KEYS:
+            top[key] = value
+        elif key in _BODY_KEYS:
+            body[key] = value
+        elif key in _keys(controller):
+            ctrl[key] = value
+        elif muscles and key in _MUSCLE_KEYS:
+            both[key] = value
+        elif head in per and field in _MUSCLE_KEYS:
+            per[head][field] = value
+        else:
+            unknown.append(key)
+    return top, body, ctrl, {m: {**both, **d} for m, d in per.items() if both or d}, unknown
+
+
+def _rebuild(module, changes, alias=None):
+    """`module` with `changes`, through its constructor (so its `__check_init__` runs); an
+    invalid field is reported as alias(field) where given."""
+    if not changes:
+        return module
+    try:
+        return dataclasses.replace(module, **changes)
+    except FieldError as err:
+        raise (err if alias is None else err.renamed(alias(err.field))) from None
+
+
+def _apply(model, top, body, ctrl, muscles):
+    new_body = _rebuild(top.pop("body", model.body), body)
+    controller = top.pop("controller", model.controller)
+    for m, fields in muscles.items():
+        ctrl[m] = _rebuild(ctrl.get(m, getattr(controller, m)), fields,
+                           alias=lambda f, m=m: f"{m}_{f}")
+    controller = _rebuild(controller, ctrl)
+    return _rebuild(model, {**top, "body": new_body, "controller": controller})
+
+
+def replace(model, **changes):
+    """A copy of `model` with fields changed, e.g. adjoint="reverse", rtol=1e-6, k_N=30.
+
+    For a `Model` the keys are its own fields (rtol, atol, max_phase_time, max_steps,
+    adjoint, speed, name, policy, body, controller), the Body fields (m, J, r_h, L0, g, mu,
+    k_N), the controller's fields (FMCH: G, phi_h0; NMF: T, dP, lags, front, dynamics;
+    VirtualPivot: r; Preflex: its tables, replay) and, for a controller with muscles (NMF),
+    the muscle fields as MUSCLE_FIELD (HAM_G, RF_w, ...) or bare for every muscle (w,
+    stim_min, ...; a MUSCLE_FIELD key wins). Any other module (a Body, a Muscle, a controller)
+    takes its own fields. An unknown key is a TypeError.
+
+    Every changed module is rebuilt through its constructor, so its `__check_init__` runs
+    and an invalid value raises a ValueError naming the field (a muscle field under its
+    MUSCLE_FIELD name); traced values are not checked, so replace works under jit, vmap and
+    grad.
+    """
+    if not isinstance(model, Model):
+        return dataclasses.replace(model, **changes)
+    *parts, unknown = _route(model, changes)
+    if unknown:
+        raise TypeError(f"replace() got unknown parameters for a {type(model.controller).__name__}"
+                        f" model: {sorted(unknown)}")
+    return _apply(model, *parts)
+
+
+def _override(factory, model, overrides, excluded=(), array_muscles=False):
+    """`replace` for the factories: no whole modules (body, controller, ...) or `excluded`."""
+    *parts, unknown = _route(model, overrides, excluded=_FACTORY_EXCLUDED | set(excluded))
+    if unknown:
+        raise TypeError(f"{factory}() got unknown parameters: {sorted(unknown)}")
+    if array_muscles:  # muscle overrides as float arrays (traced, not static, under filter_jit)
+        parts[3] = {m: {f: jnp.asarray(v, float) for f, v in d.items()}
+                    for m, d in parts[3].items()}
+    return _apply(model, *parts)
 
 
 def fmch(**overrides) -> Model:
@@ -70,27 +157,10 @@ def fmch(**overrides) -> Model:
 
     Keyword overrides: any Body field (m, J, r_h, L0, g, mu, k_N), the FMCH fields G (m/rad)
     and phi_h0 (rad), and the Model solver fields (rtol, atol, max_phase_time, max_steps,
-    adjoint, speed).
+    adjoint, speed). Each module checks its fields (`Body`, `FMCH`, `Model`): a bad value
+    is a ValueError naming it, an unknown name a TypeError.
     """
-    overrides = dict(overrides)
-    body_kw = _split(overrides, _BODY_KEYS)
-    solver_kw = _split(overrides, _SOLVER_KEYS)
-    ctrl_kw = _split(overrides, ("G", "phi_h0"))
-    if overrides:
-        raise TypeError(f"fmch() got unknown parameters: {sorted(overrides)}")
-    _validate(body_kw, solver_kw)
-    for k, v in ctrl_kw.items():
-        _check_finite(k, v)
-    if "G" in ctrl_kw and float(ctrl_kw["G"]) < 0:
-        raise ValueError(f"G must be >= 0 m/rad, got {ctrl_kw['G']!r}")
-    return _make("fmch", FMCH(**ctrl_kw), body_kw, solver_kw)
-
-
-_MUSCLE_KEYS = ("phi_ref", "G", "L_mtu0", "r0", "F_max", "l_opt", "v_max_rel", "STIM0", "w",
-                "c", "N", "kappa", "rho", "stim_smooth", "stim_min")
-
-
-_POSITIVE_NEURAL = ("T", "dP", "F_max", "l_opt", "r0", "w", "kappa", "rho")
+    return _override("fmch", Model(body=Body(), controller=FMCH(), name="fmch"), overrides)
 
 
 def nmf(*, dynamics=True, lags=1, front="same", **overrides) -> Model:
@@ -98,61 +168,28 @@ def nmf(*, dynamics=True, lags=1, front="same", **overrides) -> Model:
 
     Muscle overrides are named MUSCLE_FIELD, e.g. HAM_phi_ref (rad), RF_G (1/N), HAM_w,
     HAM_stim_min (Sat's lower bound); a bare muscle field (w, N, kappa, stim_min, ...) sets
-    both muscles. T (activation time constant, s) and dP (feedback delay, s). lags: the delay
-    as that many first-order lags of dP / lags in series (lags -> infinity: the exact delay).
-    dynamics=False makes activation quasi-static (no neural states). front: the reading of
-    §2.1.2 for the front leg of a double support (`FRONT_READINGS`; "same" by default). Body
-    and solver overrides as in `fmch`.
+    both muscles (they become float arrays). T (activation time constant, s) and dP (feedback
+    delay, s). lags: the delay as that many first-order lags of dP / lags in series (lags ->
+    infinity: the exact delay). dynamics=False makes activation quasi-static (no neural
+    states). front: the reading of §2.1.2 for the front leg of a double support
+    (`FRONT_READINGS`; "same" by default). Body and solver overrides as in `fmch`. Each
+    module checks its fields (`Muscle`, `NMF`, ...): a bad value is a ValueError naming it
+    (a muscle field as MUSCLE_FIELD), an unknown name a TypeError.
     """
-    overrides = dict(overrides)
-    body_kw = _split(overrides, _BODY_KEYS)
-    solver_kw = _split(overrides, _SOLVER_KEYS)
-    neural_kw = _split(overrides, ("T", "dP"))
-    both = _split(overrides, _MUSCLE_KEYS)
-    per = {m: {**both} for m in ("RF", "HAM")}
-    for key in list(overrides):
-        head, _, field = key.partition("_")
-        if head in per and field in _MUSCLE_KEYS:
-            per[head][field] = overrides.pop(key)
-    if overrides:
-        raise TypeError(f"nmf() got unknown parameters: {sorted(overrides)}")
-    _validate(body_kw, solver_kw)
-    named = {**neural_kw, **{f"{m}_{f}": v for m, d in per.items() for f, v in d.items()}}
-    for k, v in named.items():
-        _check_finite(k, v)
-        field = k.partition("_")[2] if k not in ("T", "dP") else k
-        if field in _POSITIVE_NEURAL and not float(v) > 0:
-            raise ValueError(f"{k} must be > 0, got {v!r}")
-        if field in ("G", "stim_smooth") and float(v) < 0:
-            unit = " 1/N" if field == "G" else ""
-            raise ValueError(f"{k} must be >= 0{unit}, got {v!r}")
-        if field == "stim_min" and not 0 <= float(v) < 1:
-            raise ValueError(f"{k} must be in [0, 1), got {v!r}")
-    if isinstance(lags, bool) or int(lags) != lags or lags < 1:
-        raise ValueError(f"lags must be a positive integer, got {lags!r}")
-    ctrl = NMF(dynamics=dynamics, lags=int(lags), front=front, **neural_kw)
-    for m, fields in per.items():
-        muscle = getattr(ctrl, m)
-        for f, v in fields.items():
-            muscle = eqx.tree_at(lambda mu, f=f: getattr(mu, f), muscle, jnp.asarray(v, float))
-        ctrl = eqx.tree_at(lambda c, m=m: getattr(c, m), ctrl, muscle)
-    return _make("nmf", ctrl, body_kw, solver_kw)
+    ctrl = NMF(dynamics=dynamics, lags=lags, front=front)
+    return _override("nmf", Model(body=Body(), controller=ctrl, name="nmf"), overrides,
+                     excluded=("RF", "HAM"), array_muscles=True)
 
 
 def vpp_walker(*, r_vpp=0.35, **overrides) -> Model:
     """Walker with virtual-pivot hip control (`VirtualPivot`; Maus et al. 2010): the GRFs point
-    at a pivot r_vpp (m) above the CoM on the trunk axis. Body and solver overrides as in
-    `fmch`."""
-    overrides = dict(overrides)
-    body_kw = _split(overrides, _BODY_KEYS)
-    solver_kw = _split(overrides, _SOLVER_KEYS)
-    if overrides:
-        raise TypeError(f"vpp_walker() got unknown parameters: {sorted(overrides)}")
-    _validate(body_kw, solver_kw)
-    _check_finite("r_vpp", r_vpp)
-    body = Body(**body_kw)
-    return Model(body=body, controller=VirtualPivot(r=body.r_h + r_vpp), name="vpp",
-                 **solver_kw)
+    at a pivot r_vpp (m) above the CoM on the trunk axis (VirtualPivot.r = r_h + r_vpp, which
+    must be >= 0). Body and solver overrides as in `fmch`."""
+    model = _override("vpp_walker", Model(body=Body(), controller=VirtualPivot(), name="vpp"),
+                      overrides, excluded=("r",))
+    r = _rebuild(model.controller, {"r": model.body.r_h + r_vpp},
+                 alias=lambda f: "r_h + r_vpp")
+    return _rebuild(model, {"controller": r})
 
 
 MODELS = {"fmch": fmch, "nmf": nmf, "vpp": vpp_walker}
@@ -164,11 +201,3 @@ def build_model(name, **overrides) -> Model:
     if name not in MODELS:
         raise ValueError(f"model must be one of {tuple(MODELS)}, got {name!r}")
     return MODELS[name](**overrides)
-
-
-def replace(model: Model, **changes) -> Model:
-    """A copy of `model` with top-level fields changed (e.g. adjoint="reverse", rtol=1e-6)."""
-    import dataclasses
-
-    return dataclasses.replace(model, **changes)
-

@@ -9,6 +9,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from btslip_jax.mechanics.checks import check_choice, check_field
+
 F_MAX = 2000.0
 """N: Table 3's maximum isometric force of RF and HAM (the unit of the reflex gains U)."""
 
@@ -18,24 +20,46 @@ class Muscle(eqx.Module):
 
     `sign` is +1 for a muscle that lengthens with hip extension (RF) and -1 for one that
     shortens (HAM), as in eq. 2.10. It is static (not differentiated).
+
+    Checked at construction (`checks`; a ValueError names the field and its range), every
+    field finite and: L_mtu0, r0, F_max, l_opt, w, kappa > 0; v_max_rel < 0 and c < 0 (f_v's
+    shortening branch and f_l's bell need them); G >= 0 (the reflex is excitatory, eq. 2.16);
+    N >= 1 (eccentric enhancement, no depression); rho in (0, 1]; STIM0 in [0, 1];
+    stim_smooth >= 0; stim_min in [0, 1); phi_ref any finite angle; sign +1 or -1. Traced
+    values (inside jit, vmap, grad) are not checked.
     """
 
-    phi_ref: float  # reference hip angle of eq. 2.10, rad
-    G: float  # reflex gain on the leg force, 1/N
-    L_mtu0: float = 0.11  # MTU reference length, m
-    r0: float = 0.1  # constant moment arm, m
-    F_max: float = F_MAX  # maximum isometric force, N
-    l_opt: float = 0.111  # optimum CE length, m
-    v_max_rel: float = -12.0  # maximum shortening velocity, l_opt/s (negative: shortening)
-    STIM0: float = 0.01  # stimulation bias, dimensionless
-    w: float = 0.2  # width of the force-length bell, dimensionless
-    c: float = math.log(0.05)  # force-length constant, dimensionless
-    N: float = 1.5  # eccentric force enhancement, dimensionless
-    kappa: float = 5.0  # curvature constant, dimensionless
-    rho: float = 0.5  # pennation factor, dimensionless
-    stim_smooth: float = 0.0  # width of Sat's smoothing (eq. 2.16), dimensionless (0: a clip)
-    stim_min: float = 0.01  # lower bound of Sat (eq. 2.16; the paper gives none), dimensionless
+    phi_ref: float  # reference hip angle of eq. 2.10, rad, finite
+    G: float  # reflex gain on the leg force, 1/N, >= 0
+    L_mtu0: float = 0.11  # MTU reference length, m, > 0
+    r0: float = 0.1  # constant moment arm, m, > 0
+    F_max: float = F_MAX  # maximum isometric force, N, > 0
+    l_opt: float = 0.111  # optimum CE length, m, > 0
+    v_max_rel: float = -12.0  # maximum shortening velocity, l_opt/s, < 0 (shortening)
+    STIM0: float = 0.01  # stimulation bias, dimensionless, in [0, 1]
+    w: float = 0.2  # width of the force-length bell, dimensionless, > 0
+    c: float = math.log(0.05)  # force-length constant, dimensionless, < 0
+    N: float = 1.5  # eccentric force enhancement, dimensionless, >= 1
+    kappa: float = 5.0  # curvature constant, dimensionless, > 0
+    rho: float = 0.5  # pennation factor, dimensionless, in (0, 1]
+    stim_smooth: float = 0.0  # width of Sat's smoothing (eq. 2.16), >= 0 (0: a clip)
+    stim_min: float = 0.01  # lower bound of Sat (eq. 2.16; the paper gives none), in [0, 1)
     sign: int = eqx.field(static=True, default=1)
+
+    def __check_init__(self):
+        check_field("Muscle", "phi_ref", self.phi_ref, unit="rad")
+        check_field("Muscle", "G", self.G, 0.0, unit="1/N")
+        for name, unit in (("L_mtu0", "m"), ("r0", "m"), ("F_max", "N"), ("l_opt", "m"),
+                           ("w", ""), ("kappa", "")):
+            check_field("Muscle", name, getattr(self, name), 0.0, lo_open=True, unit=unit)
+        check_field("Muscle", "v_max_rel", self.v_max_rel, hi=0.0, hi_open=True, unit="l_opt/s")
+        check_field("Muscle", "c", self.c, hi=0.0, hi_open=True)
+        check_field("Muscle", "N", self.N, 1.0)
+        check_field("Muscle", "rho", self.rho, 0.0, 1.0, lo_open=True)
+        check_field("Muscle", "STIM0", self.STIM0, 0.0, 1.0)
+        check_field("Muscle", "stim_smooth", self.stim_smooth, 0.0)
+        check_field("Muscle", "stim_min", self.stim_min, 0.0, 1.0, hi_open=True)
+        check_choice("Muscle", "sign", self.sign, (1, -1))
 
     @property
     def v_max(self):

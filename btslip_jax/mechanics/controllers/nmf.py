@@ -7,6 +7,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from btslip_jax.mechanics.checks import FieldError, check_choice, check_field
 from btslip_jax.mechanics.controllers.base import NO_STATE, AbstractUnclocked
 from btslip_jax.mechanics.legs import Leg
 from btslip_jax.mechanics.muscle import F_MAX, Muscle
@@ -48,6 +49,10 @@ class NMF(AbstractUnclocked):
     of dP / lags each (1: the package's reading; lags -> infinity: the exact delay).
     With `dynamics=False` the activation is quasi-static, A = Sat(STIM0 + G F_s), no states.
     T and dP in s.
+
+    Checked at construction (`checks`; a ValueError names the field; traced values are not
+    checked): T, dP finite and > 0 s; lags an integer >= 1; dynamics True or False; front one
+    of `FRONT_READINGS`; RF and HAM Muscles of sign +1 and -1 (each checks its own fields).
     """
 
     RF: Muscle = eqx.field(default_factory=_rf)
@@ -59,10 +64,15 @@ class NMF(AbstractUnclocked):
     front: str = eqx.field(static=True, default="same")
 
     def __check_init__(self):
-        if int(self.lags) != self.lags or self.lags < 1:
-            raise ValueError(f"lags must be a positive integer, got {self.lags!r}")
-        if self.front not in FRONT_READINGS:
-            raise ValueError(f"front must be one of {FRONT_READINGS}, got {self.front!r}")
+        check_field("NMF", "T", self.T, 0.0, lo_open=True, unit="s")
+        check_field("NMF", "dP", self.dP, 0.0, lo_open=True, unit="s")
+        check_field("NMF", "lags", self.lags, 1, integer=True)
+        check_choice("NMF", "dynamics", self.dynamics, (True, False))
+        check_choice("NMF", "front", self.front, FRONT_READINGS)
+        for name, sign in (("RF", 1), ("HAM", -1)):
+            muscle = getattr(self, name)
+            if isinstance(muscle, Muscle) and muscle.sign != sign:
+                raise FieldError("NMF", f"{name}.sign", f"{sign:+d} (eq. 2.10)", muscle.sign)
 
     def hip_angle(self, lg: Leg):
         """(phi_h rad, phid_h rad/s, torque sign) that the leg's muscles see: §2.1.2 gives

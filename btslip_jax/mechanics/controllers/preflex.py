@@ -3,6 +3,7 @@
 import equinox as eqx
 import jax.numpy as jnp
 
+from btslip_jax.mechanics.checks import FieldError, check_choice, check_field, concrete
 from btslip_jax.mechanics.controllers.base import AbstractReflexFree
 from btslip_jax.mechanics.controllers.nmf import NMF
 from btslip_jax.mechanics.legs import Leg
@@ -22,6 +23,10 @@ class Preflex(AbstractReflexFree):
     schedule, a pure function of the time since the walk started (touchdowns one step time
     apart, whenever the legs really land). replay "touchdown": each leg's pattern restarts at
     its actual touchdown (an event-synchronised replay: feedback through the touchdown times).
+
+    Checked at construction (`checks`; traced values excepted): t_table and A_table finite,
+    t_table non-decreasing, A_table of shape (len(t_table), 2); t_mid >= 0 s; step_time > 0 s;
+    replay one of `REPLAYS`.
     """
 
     nmf: NMF
@@ -32,8 +37,17 @@ class Preflex(AbstractReflexFree):
     replay: str = eqx.field(static=True, default="time")
 
     def __check_init__(self):
-        if self.replay not in REPLAYS:
-            raise ValueError(f"replay must be one of {REPLAYS}, got {self.replay!r}")
+        check_field("Preflex", "t_table", self.t_table, unit="s")
+        check_field("Preflex", "A_table", self.A_table)
+        t, A = concrete(self.t_table), concrete(self.A_table)
+        if t is not None and (t.ndim != 1 or (t.size > 1 and (t[1:] < t[:-1]).any())):
+            raise FieldError("Preflex", "t_table", "a non-decreasing Float[n] (s)", t)
+        if t is not None and A is not None and A.shape != (t.size, 2):
+            raise FieldError("Preflex", "A_table", f"of shape ({t.size}, 2) (t_table's n)",
+                             A.shape)
+        check_field("Preflex", "t_mid", self.t_mid, 0.0, unit="s")
+        check_field("Preflex", "step_time", self.step_time, 0.0, lo_open=True, unit="s")
+        check_choice("Preflex", "replay", self.replay, REPLAYS)
 
     def torque(self, lg: Leg, z, t_stance):
         A_rf = jnp.interp(t_stance, self.t_table, self.A_table[:, 0])

@@ -16,17 +16,26 @@ angle's definition). For small trunk angles this is FMCH with G = r l / (l + r).
 import equinox as eqx
 import jax.numpy as jnp
 
+from btslip_jax.mechanics.checks import check_field
 from btslip_jax.mechanics.controllers.base import AbstractReflexFree, AbstractUnclocked
 from btslip_jax.mechanics.legs import Leg
 
 
 class VirtualPivot(AbstractReflexFree, AbstractUnclocked):
     """Virtual pivot point control: r, the pivot's distance above the hip along the trunk, m
-    (default 0.45: 0.35 m above the CoM of Table 2's body, r_h = 0.1 m)."""
+    (default 0.45: 0.35 m above the CoM of Table 2's body, r_h = 0.1 m).
+
+    r >= 0 (checked at construction, `checks`; traced values excepted): a pivot at or above
+    the hip, as FMCH's G >= 0 (for small trunk angles G = r l / (l + r); r = 0 is the free
+    trunk).
+    """
 
     r: float = 0.45
 
     neutral_speed = True
+
+    def __check_init__(self):
+        check_field("VirtualPivot", "r", self.r, 0.0, unit="m")
 
     def torque(self, lg: Leg, z, t_stance):
         phi = lg.phi_h + lg.theta - jnp.pi
