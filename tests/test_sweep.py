@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from btslip_jax import cache
 from btslip_jax.simulation.memory import choose_chunk_size
 from btslip_jax.simulation.sharding import pad_rows
 from btslip_jax.simulation.sweep import chunk_bounds, sweep
@@ -119,7 +120,9 @@ def test_resume_after_interrupt(tmp_path):
     assert done == ["chunk_000000.npz", "chunk_000001.npz"]
     assert not list(ckpt.glob(".*tmp*"))
     manifest = json.loads((ckpt / "manifest.json").read_text())
+    package = manifest["meta"].pop("_package")
     assert manifest["chunk_size"] == 50 and manifest["meta"] == meta
+    assert package == {"code": cache.code_hash(), "libraries": cache.libraries()}
 
     resumed, info = sweep(FN, inputs, chunk_size=50, checkpoint=ckpt, meta=meta, progress=False)
     assert info["resumed_chunks"] == 2 and info["chunks"] == 5
@@ -130,6 +133,19 @@ def test_resume_after_interrupt(tmp_path):
     again, info = sweep(FN, inputs, checkpoint=ckpt, meta=meta, progress=False)
     assert info["resumed_chunks"] == 5 and info["compile_s"] == 0.0 and info["chunk_size"] == 50
     assert_tree_equal(again, uninterrupted)
+
+
+def test_other_code_refused(tmp_path):
+    """A checkpoint written by other code of the package (or other libraries) is never
+    resumed: its chunks would mix old and new results."""
+    inputs, meta = make_inputs(40), {"model": "logistic", "steps": N_STEPS}
+    sweep(FN, inputs, chunk_size=16, checkpoint=tmp_path, meta=meta, progress=False)
+    path = tmp_path / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest["meta"]["_package"]["code"] = "0" * 64  # as if written before an edit
+    path.write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"meta keys differ: \['_package'\]"):
+        sweep(FN, inputs, chunk_size=16, checkpoint=tmp_path, meta=meta, progress=False)
 
 
 def test_mismatch_raises(tmp_path):

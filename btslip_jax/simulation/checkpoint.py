@@ -4,14 +4,15 @@ written .npz file per finished chunk."""
 from __future__ import annotations
 
 import hashlib
+import io
 import json
-import os
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from btslip_jax.cache import atomic_write
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
@@ -73,22 +74,14 @@ def describe_mismatch(
     return reasons
 
 
-def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, mode) as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def chunk_path(directory: Path, i: int) -> Path:
     return directory / f"chunk_{i:06d}.npz"
 
 
 def save_chunk(directory: Path, i: int, out_leaves: list[np.ndarray]) -> None:
-    arrays = {f"leaf_{k}": x for k, x in enumerate(out_leaves)}
-    _atomic_write(chunk_path(directory, i), lambda f: np.savez(f, **arrays))
+    buf = io.BytesIO()
+    np.savez(buf, **{f"leaf_{k}": x for k, x in enumerate(out_leaves)})
+    atomic_write(chunk_path(directory, i), buf.getvalue())
 
 
 def load_chunk(directory: Path, i: int) -> list[np.ndarray] | None:
@@ -113,8 +106,7 @@ def read_manifest(directory: Path) -> dict | None:
 
 
 def write_manifest(directory: Path, manifest: dict) -> None:
-    text = json.dumps(manifest, indent=2, sort_keys=True)
-    _atomic_write(directory / MANIFEST, lambda f: f.write(text), mode="w")
+    atomic_write(directory / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True).encode())
 
 
 def check_chunk(i: int, got: list[np.ndarray], out_leaves_info: list, rows: int) -> None:

@@ -17,7 +17,9 @@
 * checkpoint/resume: finished chunks are written atomically to ``checkpoint/chunk_XXXXXX.npz``;
   ``checkpoint/manifest.json`` holds a fingerprint (sha256 of ``meta`` JSON + input bytes + chunk
   size). A rerun with the same arguments loads finished chunks instead of recomputing them; a
-  directory written by a different sweep raises ``ValueError`` naming what differs.
+  directory written by a different sweep raises ``ValueError`` naming what differs, and so does
+  one written by other code of the package or other library versions (``meta['_package']``,
+  from `btslip_jax.cache`), so a resumed sweep never mixes old and new results.
   ``fn`` itself is not fingerprinted: describe it (model, parameters, solver settings) in ``meta``.
 
 Automatic chunk size (``chunk_size=None``)
@@ -65,6 +67,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from btslip_jax import cache
 from btslip_jax.simulation.checkpoint import (
     MANIFEST_VERSION,
     canonical_meta,
@@ -211,6 +214,8 @@ def sweep(
     if n_cells == 0:
         raise ValueError("sweep: `inputs` has zero cells (leading axis N == 0)")
     meta_c = canonical_meta(meta)
+    if checkpoint is not None:  # chunks of other code never meet this run's (`cache`)
+        meta_c["_package"] = {"code": cache.code_hash(), "libraries": cache.libraries()}
     devices = jax.devices()
     n_dev = len(devices)
     sharding = cell_sharding(devices)
