@@ -28,6 +28,7 @@ from btslip_jax.app.report import report
 from btslip_jax.app.results import save_raw
 from btslip_jax.constants import DEG, RULES
 from btslip_jax.mechanics.model import build_model
+from btslip_jax.simulation.memory import release_memory
 
 PRESETS = {
     "quick": {"grid": "coarse", "strides": 29, "samples": 20, "basin_steps": 50,
@@ -232,6 +233,7 @@ def exp_basin(ctx, cfg):
             b = basin(model, phi, phid, cfg["basin_steps"], gait=ctx.gait(name), rule=rule,
                       progress=ctx.progress)
             by_rule[rule] = b
+        release_memory(compiled=True)  # this model's engine, before the next one compiles
         b = by_rule["settled"]
         out[name] = {"phi_deg": phi / DEG, "phid_deg_s": phid / DEG, "stable": b.stable,
                      "steps": b.steps, "cause": b.cause, "final_speed": b.final_speed,
@@ -307,6 +309,7 @@ def reproduce(out, preset="quick", only=None, progress=None):
         ctx.log(f"{name}: running")
         t0 = time.perf_counter()
         data = fn(ctx, cfg)
+        release_memory(compiled=True)  # peak memory: one experiment's programs at a time
         wall = time.perf_counter() - t0
         timings[name] = wall
         save_raw(raw, name, data, {"key": key, "preset": preset, "cfg": cfg, "wall_s": wall,

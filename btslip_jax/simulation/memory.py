@@ -1,7 +1,12 @@
-"""How many cells of a sweep fit in memory (`sweep`'s automatic chunk size)."""
+"""How many cells of a sweep fit in memory (`sweep`'s automatic chunk size), and giving
+memory back after a compilation."""
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
+import gc
 import math
 import os
 from typing import Any
@@ -74,3 +79,27 @@ def fallback_bytes_per_cell(in_structs: PyTree, out_structs: PyTree, batch: int)
         for s in jax.tree_util.tree_leaves((in_structs, out_structs))
     )
     return max(float(FALLBACK_BYTES_PER_CELL), 64.0 * nbytes / batch)
+
+
+@functools.cache
+def _libc():
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return None
+
+
+def release_memory(compiled: bool = False) -> None:
+    """Hand freed heap memory back to the operating system (Python's garbage collector, then
+    glibc's ``malloc_trim``; without glibc only the former). XLA's compilation of an engine
+    program allocates about 1 GB (nmF, 2 cores) and frees it, but the C heap keeps it
+    resident, so that the next compilation's peak adds to it. compiled: also drop every
+    compiled program held in memory (`jax.clear_caches`; an engine executable holds 0.2-0.3
+    GB), for a long run whose stages share few programs: later calls compile again, from
+    the persistent compilation cache where one is set (the command line sets one)."""
+    if compiled:
+        jax.clear_caches()
+    gc.collect()
+    libc = _libc()
+    if libc is not None and hasattr(libc, "malloc_trim"):
+        libc.malloc_trim(0)

@@ -11,6 +11,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from btslip_jax.simulation.memory import release_memory
+
 PyTree = Any
 
 
@@ -85,6 +87,7 @@ def lower_and_compile(fn: Callable, structs: PyTree, params: PyTree = None,
             return executable(params, batch)
 
         compiled.memory_analysis = executable.memory_analysis
+    release_memory()
     return compiled, lowered.out_info, time.perf_counter() - t0
 
 
