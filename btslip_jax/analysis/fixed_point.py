@@ -62,7 +62,10 @@ def tolerances(model, tol=None, accept=None):
     (default max(tol, 10 rtol)). Given values may be traced (`find_gait` passes them as
     inputs of its compiled solve)."""
     tol = max(1e-12, 0.05 * model.rtol) if tol is None else tol
-    return tol, jnp.maximum(tol, 10 * model.rtol) if accept is None else accept
+    if accept is None:  # a float stays a float (static where the caller keeps it static)
+        accept = max(tol, 10 * model.rtol) if isinstance(tol, float) else \
+            jnp.maximum(tol, 10 * model.rtol)
+    return tol, accept
 
 
 def _step_jacobian(model, S, U):
