@@ -136,6 +136,56 @@ def test_no_solver_failures_paper_grid_and_random_starts():
     assert set(cells.cause[failed].tolist()) <= PHYSICAL, np.bincount(cells.cause)
 
 
+def _solver_experiment():
+    """experiments/solver_causes.py as a module (its workloads and both paths)."""
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "solver_causes.py")
+    spec = importlib.util.spec_from_file_location("solver_causes", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def nmf_kinds(nmf_gait):
+    """nmF and adaptive nmF (LQR, Q = I, R = I, at the nmF gait) at rtol 1e-6 / atol 1e-8."""
+    nmf = bj.nmf()
+    adaptive = bj.with_lqr(nmf, nmf_gait)[0]
+    return {name: bj.replace(m, rtol=1e-6, atol=1e-8)
+            for name, m in (("nmf", nmf), ("adaptive", adaptive))}
+
+
+def test_no_solver_failures_nmf_and_adaptive(nmf_kinds, nmf_gait):
+    """The fast variant of experiments/solver_causes.py (the full one: the slow test below):
+    nmF and adaptive nmF on the coarse grid and 300 random starts (engine) and 16 random
+    starts (diffrax walk, vmapped): every failure has a physical cause."""
+    exp = _solver_experiment()
+    for name, model in nmf_kinds.items():
+        grid = grid_starts(model, nmf_gait.S, GRIDS["coarse"]())
+        rand = random_starts(300, seed=4, S_star=nmf_gait.S)
+        cause = exp.by_engine(model, np.concatenate([grid, rand]), nmf_gait.speed)[1]
+        assert set(cause.tolist()) <= PHYSICAL | {0}, (name, np.bincount(cause))
+        assert 0 < (cause == 0).sum() < len(cause), name  # both outcomes
+        cause = exp.by_walk(model, rand[:16], nmf_gait.speed)[1]
+        assert set(cause.tolist()) <= PHYSICAL | {0}, (name, np.bincount(cause))
+
+
+@pytest.mark.slow
+def test_no_solver_failures_nmf_and_adaptive_full():
+    """experiments/solver_causes.py in full for nmF and adaptive nmF: the paper grid at rtol
+    1e-6 and 1e-8 and 3000 random starts, on both paths: no 'solver' or 'timeout' cause."""
+    exp = _solver_experiment()
+    for name in ("nmf", "adaptive"):
+        model, gait = exp.gait_model(name)
+        for wl, (S0, rtol, atol) in exp.workloads(model, gait).items():
+            m = bj.replace(model, rtol=rtol, atol=atol)
+            for path in (exp.by_engine, exp.by_walk):
+                cause = path(m, S0, gait.speed)[1]
+                assert set(cause.tolist()) <= PHYSICAL | {0}, (name, wl, path.__name__,
+                                                                np.bincount(cause))
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="S0"):
         walk_cells(MODEL, np.zeros((3, 4)))
