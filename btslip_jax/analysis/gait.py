@@ -1,5 +1,7 @@
 """Periodic gaits: fixed points of the step map (`fixed_point`) and their figures."""
 
+import functools
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import equinox as eqx
@@ -82,14 +84,20 @@ def find_gait(model, speed=1.0, *, S0=None, U=None, free_gain=None, tol=None, ma
     U = model.controller.gains() if U is None else jnp.asarray(U, float)
     if free_gain is not None and not 0 <= int(free_gain) < U.shape[0]:
         raise ValueError(f"free_gain must index the {U.shape[0]} gains, got {free_gain!r}")
-    for _ in range(0 if S0 is not None else (warmup + 1) // 2):  # towards the orbit
-        w = _two_steps(model, S, U)
-        S = w.S[int(w.n_steps)]  # the last section reached
-        S = S.at[0].set(speed) if pin else S
-        if int(w.cause) != 0:
-            break
-    fp = _fixed_point(model, S, U, pin_speed=speed if pin else None, free_gain=free_gain,
-                      tol=tol, max_iter=max_iter)
+    solve = functools.partial(_fixed_point, pin_speed=speed if pin else None,
+                              free_gain=free_gain, tol=tol)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        # The Newton solve compiles on a second thread (a call of no iterations; max_iter is
+        # an input) while the warm-up walks, so that their compilations overlap.
+        ahead = pool.submit(solve, model, S, U, max_iter=jnp.asarray(0))
+        for _ in range(0 if S0 is not None else (warmup + 1) // 2):  # towards the orbit
+            w = _two_steps(model, S, U)
+            S = w.S[int(w.n_steps)]  # the last section reached
+            S = S.at[0].set(speed) if pin else S
+            if int(w.cause) != 0:
+                break
+        ahead.result()
+    fp = solve(model, S, U, max_iter=jnp.asarray(max_iter))
     if int(fp.cause) != 0:
         raise RuntimeError(f"find_gait: the step from S = {np.asarray(fp.S)} fails "
                            f"({CAUSES[int(fp.cause)]})")
