@@ -10,8 +10,10 @@ vmapped in chunks). Prints and saves the count of every cause per model, workloa
 and the cells where the two paths disagree in (steps, cause, verdict).
 
 Run: python experiments/solver_causes.py [--models nmf adaptive] [--paths engine walk]
-Writes experiments/results/solver_causes.json (about an hour on 2 CPU cores for all of it,
-the diffrax path of nmF dominating).
+     [--workloads paper_rtol1e-06 ...]   (results merge into the saved file)
+Writes experiments/results/solver_causes.json. On 2 CPU cores the engine takes about a minute
+per workload and the diffrax path about 6 minutes per nmF paper grid at rtol 1e-6 (most of an
+hour for nmF and adaptive nmF on both paths).
 """
 
 import argparse
@@ -87,6 +89,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", default=["fmch", "nmf", "adaptive"])
     ap.add_argument("--paths", nargs="+", default=["engine", "walk"])
+    ap.add_argument("--workloads", nargs="+", help="a subset of: paper_rtol1e-06, "
+                    "paper_rtol1e-08, random3000_rtol1e-06 (default all)")
     args = ap.parse_args()
     bj.use_all_cores()
     path = RESULTS / "solver_causes.json"
@@ -94,6 +98,8 @@ def main():
     for name in args.models:
         model, gait = gait_model(name)
         for wl, (S0, rtol, atol) in workloads(model, gait).items():
+            if args.workloads and wl not in args.workloads:
+                continue
             m = bj.replace(model, rtol=rtol, atol=atol)
             runs = {}
             for p in args.paths:

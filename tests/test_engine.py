@@ -136,6 +136,26 @@ def test_no_solver_failures_paper_grid_and_random_starts():
     assert set(cells.cause[failed].tolist()) <= PHYSICAL, np.bincount(cells.cause)
 
 
+def test_start_past_a_failure_fails_at_once():
+    """A section state whose stance leg is already longer than L0 is a flight at step 0 on
+    both paths. The diffrax path had watched the margin for its downward crossing only: from
+    this start (one of 3000 random nmF starts, experiments/solver_causes.py) the leg shortens
+    before touchdown, and the walk went on to fall a step later (290 of the 3000 differed)."""
+    from btslip_jax.mechanics.legs import leg
+    from btslip_jax.simulation.dynamics import margins, section_to_state
+
+    model = bj.nmf(rtol=1e-6, atol=1e-8)
+    S0 = np.array([1.0660818231820137, 1.104191476822916, 0.019609824246976458,
+                   1.4036322135373858, 1.0499324278417417])
+    q = section_to_state(model.body, jnp.asarray(S0))
+    assert float(margins(model.body, q, leg(model.body, q, 0.0))[3]) < -0.005
+    flight = CAUSES.index("flight")
+    cells = walk_cells(model, S0[None], target_speed=1.0)[0]
+    w = walk_jit(model, jnp.asarray(S0), 50, target_speed=1.0)
+    assert (int(cells.steps[0]), int(cells.cause[0])) == (0, flight)
+    assert (int(w.n_steps), int(w.cause)) == (0, flight)
+
+
 def _solver_experiment():
     """experiments/solver_causes.py as a module (its workloads and both paths)."""
     import importlib.util

@@ -172,8 +172,13 @@ def step(model, S, U=None, clock=None, push=None, alive=True, samples=0):
         fresh = ~dead & (c.cause == 0)
         starts_over = jnp.where(p == 0, touchdown_gap(body, q) <= 0,  # foot already down
                                 (p == 2) & no_midstance(body, q, ph))
-        r = solve_phase(model, p, c.y, c.t, ph, ~fresh | starts_over, samples)
-        cause = jnp.where(fresh, jnp.where((p == 2) & starts_over, 6, r.cause), c.cause)
+        # a step that starts past a failure margin (a section state with the stance leg
+        # longer than L0, say) fails at once: a margin is watched for its downward crossing
+        m0, c0 = failure_margin(body, q, ph, p)
+        failed = (p == 0) & (m0 <= 0)
+        r = solve_phase(model, p, c.y, c.t, ph, ~fresh | starts_over | failed, samples)
+        cause = jnp.where(fresh, jnp.where(failed, c0, jnp.where((p == 2) & starts_over, 6,
+                                                                 r.cause)), c.cause)
         # the reset at touchdown (the end of phase 0): the new foot, the push
         q1 = r.y[0]
         down = p == 0
