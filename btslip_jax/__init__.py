@@ -5,7 +5,7 @@ batched engine):
 
 - mechanics: `Body`, `BodyState`, `Muscle`, the hip controllers (`AbstractController`,
   `FMCH`, `NMF`, `Preflex`, `VirtualPivot`), `Model` and its factories `fmch`, `nmf`,
-  `vpp_walker`, `build_model`, `replace`;
+  `vpp_walker`, `build_model`, `replace`, `parameters`;
 - simulation: `step_map`, `walk` / `walk_jit` (diffrax, differentiable), `walk_cells` (the
   batched engine), `sweep`, `use_all_cores`;
 - analysis: `find_gait`, `fixed_point`, `linearize`, `dlqr`, `with_lqr`, `adaptive_nmf`,
@@ -74,6 +74,7 @@ from btslip_jax.mechanics.model import Model as Model  # noqa: E402
 from btslip_jax.mechanics.model import build_model as build_model  # noqa: E402
 from btslip_jax.mechanics.model import fmch as fmch  # noqa: E402
 from btslip_jax.mechanics.model import nmf as nmf  # noqa: E402
+from btslip_jax.mechanics.model import parameters as parameters  # noqa: E402
 from btslip_jax.mechanics.model import replace as replace  # noqa: E402
 from btslip_jax.mechanics.model import vpp_walker as vpp_walker  # noqa: E402
 from btslip_jax.mechanics.muscle import Muscle as Muscle  # noqa: E402

@@ -67,6 +67,33 @@ def _muscles(controller):
             if isinstance(getattr(controller, k), Muscle)}
 
 
+def _scalar(value):
+    """True for a real scalar leaf (a Python number or a 0-d array), not a bool."""
+    return not isinstance(value, bool) and (isinstance(value, int | float) or
+                                            getattr(value, "shape", None) == ())
+
+
+def parameters(model) -> dict:
+    """Every differentiable scalar parameter of `model` by the name `replace` takes: the Body
+    fields, the controller's scalar fields (FMCH: G, phi_h0; NMF: T, dP; VirtualPivot: r;
+    Preflex: t_mid, step_time) and, for a controller with muscles (NMF), each muscle field as
+    MUSCLE_FIELD (HAM_G in 1/N, RF_w, ...). Values as floats, in SI units / rad, in a fixed
+    order (body, controller, muscles). Static fields (lags, front, sign, ...) and the solver
+    settings are not parameters."""
+    out = {f.name: float(getattr(model.body, f.name)) for f in dataclasses.fields(Body)}
+    ctrl = model.controller
+    for f in dataclasses.fields(ctrl):
+        value = getattr(ctrl, f.name)
+        if not f.metadata.get("static", False) and _scalar(value):
+            out[f.name] = float(value)
+    for name, muscle in _muscles(ctrl).items():
+        for f in dataclasses.fields(muscle):
+            value = getattr(muscle, f.name)
+            if not f.metadata.get("static", False) and _scalar(value):
+                out[f"{name}_{f.name}"] = float(value)
+    return out
+
+
 def _route(model, changes, excluded=frozenset()):
     """Split `changes` by the module they belong to: (Model fields, Body fields, controller
     fields, {muscle name: muscle fields}, unknown keys). A MUSCLE_FIELD key wins over the same
