@@ -10,7 +10,8 @@ batched engine):
   batched engine), `sweep`, `use_all_cores`;
 - analysis: `find_gait`, `fixed_point`, `linearize`, `dlqr`, `with_lqr`, `adaptive_nmf`,
   `preflex`, `rotate_trunk`, `push`, `basin`, `sweep_states`, `vpp` (the virtual pivot of a
-  gait, Fig. 9), `tune`.
+  gait, Fig. 9), `tune`, `multiplier_sensitivity` (d|lambda|/dp of a gait's multipliers for
+  every parameter).
 """
 
 import os
@@ -38,6 +39,15 @@ from btslip_jax.analysis.basin import basin as basin  # noqa: E402
 from btslip_jax.analysis.basin import load_basin as load_basin  # noqa: E402
 from btslip_jax.analysis.basin import save_basin as save_basin  # noqa: E402
 from btslip_jax.analysis.basin import sweep_states as sweep_states  # noqa: E402
+from btslip_jax.analysis.bifurcation import relocate as relocate  # noqa: E402
+from btslip_jax.analysis.bifurcation import special_sensitivity as special_sensitivity  # noqa: E402
+from btslip_jax.analysis.branch import Branch as Branch  # noqa: E402
+from btslip_jax.analysis.branch import SpecialPoint as SpecialPoint  # noqa: E402
+from btslip_jax.analysis.branch import load_branch as load_branch  # noqa: E402
+from btslip_jax.analysis.branch import save_branch as save_branch  # noqa: E402
+from btslip_jax.analysis.continuation import continuation as continuation  # noqa: E402
+from btslip_jax.analysis.continuation import continuation_fan as continuation_fan  # noqa: E402
+from btslip_jax.analysis.continuation import switch_branch as switch_branch  # noqa: E402
 from btslip_jax.analysis.fixed_point import FixedPoint as FixedPoint  # noqa: E402
 from btslip_jax.analysis.fixed_point import fixed_point as fixed_point  # noqa: E402
 from btslip_jax.analysis.gait import Gait as Gait  # noqa: E402
@@ -52,6 +62,8 @@ from btslip_jax.analysis.pivot import vpp as vpp  # noqa: E402
 from btslip_jax.analysis.preflex import preflex as preflex  # noqa: E402
 from btslip_jax.analysis.push import PushResult as PushResult  # noqa: E402
 from btslip_jax.analysis.push import push as push  # noqa: E402
+from btslip_jax.analysis.sensitivity import MultiplierSensitivity as MultiplierSensitivity  # noqa: E402
+from btslip_jax.analysis.sensitivity import multiplier_sensitivity as multiplier_sensitivity  # noqa: E402
 from btslip_jax.analysis.tuning import make_objective as make_objective  # noqa: E402
 from btslip_jax.analysis.tuning import tune as tune  # noqa: E402
 from btslip_jax.constants import CAUSES as CAUSES  # noqa: E402
