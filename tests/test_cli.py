@@ -1,4 +1,5 @@
-"""Tests of the `btslip` command line (gait, walk, input validation)."""
+"""Tests of the `btslip` command line (gait, walk, continue, input validation) and of the
+bifurcation-diagram figure."""
 
 import json
 import math
@@ -146,6 +147,15 @@ def test_bad_input_subprocess(env, argv, arg):
     (["gait", "--speed", "inf"], "--speed", "> 0"),
     (["gait", "--model", "slip"], "--model", "fmch"),
     (["dance"], "COMMAND", "gait"),
+    (["continue", "--to", "1.5"], "--param", "required"),
+    (["continue", "--param", "speed"], "--to", "required"),
+    (["continue", "--param", "speed", "--to", "nan"], "--to", "finite"),
+    (["continue", "--param", "speed", "--to", "1.5", "--max-points", "1"], "--max-points",
+     ">= 2"),
+    (["continue", "--param", "speed", "--to", "1.5", "--from-speed", "0"], "--from-speed",
+     "> 0"),
+    (["continue", "--param", "speed", "--to", "1.5", "--free-gain", "-1"], "--free-gain",
+     ">= 0"),
 ])
 def test_bad_input_messages(capsys, argv, arg, allowed):
     with pytest.raises(SystemExit) as e:
@@ -194,3 +204,143 @@ def test_rotate_trunk_keeps_hip_and_velocity():
     np.testing.assert_allclose(hip, np.tile(np.array(hip0), (7, 1)), atol=1e-12)
     np.testing.assert_allclose(rotate_trunk(model, S_star, S_star[3], S_star[4]), S_star,
                                atol=1e-15)
+
+
+# ---- continue ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--param", "foo", "--to", "1"], ["unknown parameter 'foo'", "valid: speed", "k_N"]),
+    (["--param", "k_N", "--to", "-5"], ["outside the valid range of k_N"]),
+    (["--param", "mu", "--to", "-1"], ["outside the valid range of mu"]),
+    (["--param", "speed", "--to", "-0.5"], ["speed > 0"]),
+    (["--param", "speed", "--to", "1.2", "--model", "nmf"], ["free a gain"]),
+    (["--param", "speed", "--to", "1.2", "--free-gain", "0"], ["free_gain needs"]),
+    (["--param", "HAM_G", "--to", "1.2", "--model", "nmf", "--free-gain", "7"],
+     ["free_gain must index"]),
+])
+def test_continue_bad_input_fails_before_the_gait(capsys, monkeypatch, argv, words):
+    """Bad arguments exit 2 with one line, before any gait is sought (nothing compiles)."""
+    from btslip_jax.app import memo
+
+    def no_gait(*a, **k):
+        raise AssertionError("the gait was sought")
+
+    monkeypatch.setattr(memo, "gait_of", no_gait)
+    monkeypatch.setattr(cli, "enable_compilation_cache", lambda: None)
+    with pytest.raises(SystemExit) as e:
+        cli.main(["continue", "--quiet", *argv])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("btslip: error:") and len(err.strip().splitlines()) == 1, err
+    for w in words:
+        assert w in err, err
+
+
+def test_continue_no_gait_is_bad_input(capsys, monkeypatch):
+    """find_gait's failure at --from-speed (a RuntimeError) is bad input: exit 2."""
+    from btslip_jax.app import memo
+
+    def fails(model, speed):
+        raise RuntimeError("find_gait did not converge: residual 0.3")
+
+    monkeypatch.setattr(memo, "gait_of", fails)
+    monkeypatch.setattr(cli, "enable_compilation_cache", lambda: None)
+    with pytest.raises(SystemExit) as e:
+        cli.main(["continue", "--quiet", "--param", "speed", "--to", "1.5",
+                  "--from-speed", "3"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err == "btslip: error: no gait of fmch at --from-speed 3.0: find_gait did not " \
+                  "converge: residual 0.3\n"
+
+
+@pytest.mark.slow  # 38 s after `runs` stored the gait, 50 s alone: the corrector compiles
+def test_continue_json_fmch_speed(env, tmp_path):
+    """A short FMCH speed branch: one JSON object, the file saved, the figure drawn."""
+    from btslip_jax.analysis.branch import load_branch
+
+    out = tmp_path / "branch"
+    png = tmp_path / "branch.png"
+    r = parse(finish(start(env, "continue", "--model", "fmch", "--param", "speed", "--to",
+                           "1.05", "--max-points", "4", "--json", "--out", str(out),
+                           "--plot", str(png))))
+    assert {"model", "param", "from_speed", "to", "n_points", "p_range", "speed_range",
+            "stable_ranges", "special", "stop", "points", "settings", "saved", "plot"} <= set(r)
+    assert r["param"] == "speed" and r["stop"] in ("to", "max_points")
+    assert 2 <= r["n_points"] == len(r["points"]) <= 4
+    pts = r["points"]
+    assert {"p", "speed", "S", "multiplier_moduli", "stable"} == set(pts[0])
+    p = np.array([q["p"] for q in pts])
+    assert p[0] == pytest.approx(1.0, abs=1e-9) and np.all(np.diff(p) > 0) and p[-1] <= 1.05
+    assert all(q["stable"] for q in pts)  # the FMCH gaits near 1 m/s are stable
+    assert r["stable_ranges"] == [[p[0], p[-1]]]
+    assert abs(pts[0]["S"][3] - 90) < 1  # the trunk angle in degrees
+    assert pts[0]["multiplier_moduli"][0] == pytest.approx(1.0, abs=1e-6)  # the neutral mode
+    b = load_branch(out)
+    np.testing.assert_allclose(b.p, p, rtol=1e-12)
+    np.testing.assert_allclose(b.speed, [q["speed"] for q in pts], rtol=1e-12)
+    np.testing.assert_allclose(b.S[:, 3] / DEG, [q["S"][3] for q in pts], rtol=1e-12)
+    assert png.stat().st_size > 1000
+
+
+def synthetic_branch(param="G", shift=0.0, neutral=True):
+    """A Branch of 6 points built by hand (no simulation): stable, then unstable past a
+    fold at the 4th point, a period doubling on the unstable part."""
+    from btslip_jax.analysis.branch import Branch, SpecialPoint
+
+    s = np.linspace(0, 1, 6)
+    p = 0.2 + 0.1 * np.sin(2.5 * s) + shift  # turns back near s = 0.63
+    S = np.tile([1.0, 1.09, 0.0, math.pi / 2, 0.1], (6, 1))
+    S[:, 0] += 0.2 * s
+    S[:, 3] += 0.05 * s
+    mult = np.stack([[1.0, 0.5 + k, 0.3 * np.exp(1j * k), 0.3 * np.exp(-1j * k), -0.2 - k]
+                     for k in np.linspace(0, 1, 6)]).astype(complex)
+    stable = np.array([True, True, True, False, False, False])
+    zeta = np.column_stack([S[:, 1:], np.zeros(6), p / 0.5])
+    fold = SpecialPoint("fold", float(p.max()), S[3], np.array([0.26]), mult[3], 2, zeta[3],
+                        0.0)
+    pd = SpecialPoint("period_doubling", float(p[4]), S[4], np.array([0.26]), mult[4], 4,
+                      zeta[4] * 0.5 + zeta[5] * 0.5, 0.0)
+    return Branch(model=fmch(), param=param, p=p, S=S, U=np.full((6, 1), 0.26),
+                  speed=S[:, 0] * 1.01, step_time=np.full(6, 0.5), multipliers=mult,
+                  stable=stable, residual=np.full(6, 1e-12), tests=np.zeros((6, 4)),
+                  zeta=zeta, special=(fold, pd), stop="flight",
+                  settings={"neutral": neutral, "free_gain": None, "period": 1})
+
+
+def test_branch_figure_writes_png(tmp_path):
+    pytest.importorskip("matplotlib")
+    from btslip_jax.app.figures import branch_figure
+
+    b = synthetic_branch()
+    path = branch_figure(b, tmp_path / "one.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+    fan = [b, synthetic_branch(shift=0.05)]
+    path = branch_figure(fan, tmp_path / "fan.png", y="phi", labels=["k_N = 1", "k_N = 2"],
+                         title="a fan")
+    assert path.stat().st_size > 5000
+    for y in ("step_time", "xd", "phid"):
+        assert branch_figure(b, tmp_path / f"{y}.png", y=y).stat().st_size > 5000
+    with pytest.raises(ValueError, match="y must be one of"):
+        branch_figure(b, tmp_path / "bad.png", y="energy")
+    with pytest.raises(ValueError, match="labels"):
+        branch_figure(fan, tmp_path / "bad.png", labels=["one"])
+
+
+def test_continue_summary_of_a_branch():
+    from btslip_jax.app.continue_command import _readable, branch_summary
+
+    b = synthetic_branch()
+    r = {"model": "fmch", "param": b.param, **branch_summary(b)}
+    assert r["n_points"] == 6 and r["stop"] == "flight"
+    assert r["stable_ranges"] == [[float(b.p[0]), float(b.p[2])]]
+    assert [s["kind"] for s in r["special"]] == ["fold", "period_doubling"]
+    np.testing.assert_allclose(r["special"][0]["multiplier_moduli"], np.abs(b.multipliers[3]))
+    assert r["points"][5]["S"][3] == pytest.approx((math.pi / 2 + 0.05) / DEG)
+    json.dumps(cli.jsonable(r), allow_nan=False)
+    text = _readable(r)
+    assert "points" not in text and "settings" not in text
+    assert text["special_1"].startswith(f"fold at G = {b.p.max():.6g} (|multipliers| 1, ")
+    assert text["special_2"].startswith("period_doubling at G = ")
+    assert list(text)[-1] == "stop"

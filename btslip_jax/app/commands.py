@@ -21,6 +21,7 @@ from btslip_jax.app.arguments import (
     positive_int,
     trunk_angle_deg,
 )
+from btslip_jax.app.continue_command import CONTINUE_UNITS, add_continue_args
 from btslip_jax.constants import CAUSES, DEG, GRIDS, RULES, TUNING_OBJECTIVES
 from btslip_jax.mechanics.model import build_model
 
@@ -312,4 +313,6 @@ COMMANDS = [
             add_report_args, cmd_report),
     Command("tune", "tune the nmF reflex gains by gradient (optax) for an objective",
             add_tune_args, cmd_tune),
+    Command("continue", "a branch of gaits as a parameter changes: special points, stability",
+            add_continue_args, "btslip_jax.app.continue_command:cmd_continue", CONTINUE_UNITS),
 ]

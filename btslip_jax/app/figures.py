@@ -250,3 +250,125 @@ def fig9_vpp(results, path, *, forces="legs", r_h=0.1, mg=80 * 9.81, arrows=24,
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return path
+
+
+BRANCH_Y = {"speed": ("mean walking speed (m/s)", None),
+            "step_time": ("step time (s)", None),
+            "xd": ("mid-stance speed xd (m/s)", 0), "y": ("mid-stance height y (m)", 1),
+            "yd": ("mid-stance vertical speed yd (m/s)", 2),
+            "phi": ("mid-stance trunk angle phi (deg)", 3),
+            "phid": ("mid-stance trunk rate phid (deg/s)", 4)}
+"""The quantities `branch_figure` can draw against the parameter: (axis label, index of the
+section state S, or None for a Branch field)."""
+
+SPECIAL_STYLE = {
+    "fold": dict(marker="o", mfc="w", mec="k", ms=8, label="fold"),
+    "period_doubling": dict(marker="s", mfc="tab:red", mec="k", ms=7, label="period doubling"),
+    "neimark_sacker": dict(marker="D", mfc="tab:purple", mec="k", ms=7,
+                           label="Neimark-Sacker"),
+    "unit_multiplier": dict(marker="^", mfc="tab:orange", mec="k", ms=8,
+                            label="unit multiplier"),
+}
+"""The marker of each special point kind (`branch.KINDS`) in `branch_figure`."""
+
+
+def _branch_y(branch, y):
+    """The values of `y` (`BRANCH_Y`) at the points of `branch`; angles in degrees."""
+    i = BRANCH_Y[y][1]
+    if i is None:
+        return np.asarray(getattr(branch, y), float)
+    v = np.asarray(branch.S, float)[:, i]
+    return np.rad2deg(v) if y in ("phi", "phid") else v
+
+
+def _special_y(branch, s, ys):
+    """The value drawn at special point s: its own state component, or (speed, step time,
+    which a SpecialPoint does not hold) interpolated between its neighbouring points along
+    the branch's scaled unknowns."""
+    i = BRANCH_Y[ys[0]][1]
+    if i is not None:
+        v = float(np.asarray(s.S, float)[i])
+        return np.rad2deg(v) if ys[0] in ("phi", "phid") else v
+    y = ys[1]
+    k = int(np.clip(s.index, 0, len(y) - 1))
+    if k + 1 >= len(y):
+        return float(y[k])
+    za, zb = np.asarray(branch.zeta[k], float), np.asarray(branch.zeta[k + 1], float)
+    d = zb - za
+    frac = float(np.clip((np.asarray(s.zeta, float) - za) @ d / max(d @ d, 1e-300), 0, 1))
+    return float(y[k] + frac * (y[k + 1] - y[k]))
+
+
+def _runs(stable):
+    """(start, stop) index ranges of constant stability, each sharing its last point with
+    the next run so that the drawn polyline stays connected."""
+    stable = np.asarray(stable, bool)
+    cuts = np.flatnonzero(stable[1:] != stable[:-1]) + 1
+    edges = np.r_[0, cuts, len(stable)]
+    return [(int(a), int(min(b + 1, len(stable)))) for a, b in zip(edges[:-1], edges[1:],
+                                                                   strict=True)]
+
+
+def branch_figure(branches, path, y="speed", *, labels=None, title=None):
+    """A bifurcation diagram of one Branch or a list of them (a fan); saves a PNG at `path`.
+
+    Top: `y` against the continued parameter, y one of `BRANCH_Y` ("speed": the mean
+    walking speed, "step_time", or a section state component "xd", "y", "yd", "phi",
+    "phid"; angles in degrees); stable parts solid, unstable parts dashed, special points
+    marked by kind (`SPECIAL_STYLE`). Bottom: the moduli of the multipliers against the
+    parameter, the unit circle's modulus 1 as a grey line. One colour per branch; labels:
+    one legend label per branch (default: none for one branch, "branch 1", ... for several).
+    Returns path.
+    """
+    plt = _plt()
+    from matplotlib.lines import Line2D
+
+    if y not in BRANCH_Y:
+        raise ValueError(f"y must be one of {tuple(BRANCH_Y)}, got {y!r}")
+    branches = list(branches) if isinstance(branches, list | tuple) else [branches]
+    if not branches:
+        raise ValueError("no branch to draw")
+    if labels is None:
+        labels = [None] if len(branches) == 1 else [f"branch {i + 1}"
+                                                    for i in range(len(branches))]
+    if len(labels) != len(branches):
+        raise ValueError(f"{len(labels)} labels for {len(branches)} branches")
+    params = {b.param for b in branches}
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 7), sharex=True,
+                                      gridspec_kw={"height_ratios": [3, 2]})
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    kinds, top_mod = [], 1.0
+    for j, (b, label) in enumerate(zip(branches, labels, strict=True)):
+        color = colors[j % len(colors)] if len(branches) > 1 else "k"
+        p, v = np.asarray(b.p, float), _branch_y(b, y)
+        for a, e in _runs(b.stable):
+            top.plot(p[a:e], v[a:e], color=color, lw=1.6, ls="-" if b.stable[a] else "--")
+        if label is not None:
+            top.plot([], [], color=color, lw=1.6, label=label)
+        for s in b.special:
+            top.plot(s.p, _special_y(b, s, (y, v)), ls="", zorder=5,
+                     **{k: w for k, w in SPECIAL_STYLE[s.kind].items() if k != "label"})
+            kinds.append(s.kind)
+        moduli = np.abs(np.asarray(b.multipliers))
+        if moduli.size:
+            bottom.plot(p, moduli, color=color, lw=1.0, marker=".", ms=3)
+            top_mod = max(top_mod, float(moduli.max()))
+    bottom.axhline(1.0, color="0.5", lw=0.8)
+    bottom.set_ylim(0, min(1.05 * top_mod, 3.0) + 0.05)
+    param = params.pop() if len(params) == 1 else "parameter"
+    unit = " (m/s, mid-stance)" if param == "speed" else ""
+    bottom.set_xlabel(f"{param}{unit}")
+    bottom.set_ylabel("|multipliers|")
+    top.set_ylabel(BRANCH_Y[y][0])
+    handles = [Line2D([], [], color="0.3", lw=1.6, label="stable"),
+               Line2D([], [], color="0.3", lw=1.6, ls="--", label="unstable")]
+    handles += [Line2D([], [], ls="", **SPECIAL_STYLE[k]) for k in SPECIAL_STYLE if k in kinds]
+    first = top.legend(handles=handles, fontsize=8, loc="best")
+    if any(label is not None for label in labels):
+        top.add_artist(first)
+        top.legend(fontsize=8, loc="lower right")
+    for a in (top, bottom):
+        a.grid(alpha=0.3)
+    if title:
+        top.set_title(title, fontsize=10)
+    return _save(fig, path)
