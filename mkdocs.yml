@@ -80,6 +80,7 @@ nav:
       - A basin of attraction: examples/basin.md
       - Linearization and LQR: examples/lqr.md
       - A push: examples/push.md
+      - A family of gaits (continuation): examples/continuation.md
       - Reflex tuning with optax: examples/tuning.md
       - Your own controller: examples/controller.md
   - Guides:
