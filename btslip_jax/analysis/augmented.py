@@ -21,8 +21,9 @@ zeta = z / scale (the parameter in units of the branch's span), on the bordered 
 unit vector (a point at a prescribed p).
 
 Test functions (`TESTS`), each a smooth function of the Jacobians whose sign change marks a
-special point: fold, the parameter component of the tangent; a real multiplier through +1
-det(A - I) (A = dP^k/dS); period doubling det(A + I); Neimark-Sacker det(A(2) - I), A(2) the
+special point: fold, the parameter component of the tangent; a real multiplier through +1,
+det(A - I) (A = dP^k/dS; for a neutral model the product of lambda - 1 over the multipliers
+other than the neutral one); period doubling det(A + I); Neimark-Sacker det(A(2) - I), A(2) the
 second compound matrix of A, whose
 eigenvalues are the products lambda_i lambda_j (i < j), the bialternate-product test.
 """
@@ -158,15 +159,24 @@ def compound2(A):
     return A[i[:, None], i] * A[j[:, None], j] - A[i[:, None], j] * A[j[:, None], i]
 
 
-def tests(Fzeta, A, ref):
-    """The test functions `TESTS`: Float[4]. The fold test is the parameter component of
-    the unit tangent (the null vector of Fzeta, oriented by the reference direction ref:
-    Float[6]): it changes sign where the branch turns back in p, whatever the unknowns (a
-    neutral model's unfolding included)."""
+def tests(Fzeta, A, ref, neutral):
+    """The test functions `TESTS`: Float[4].
+
+    fold: the parameter component of the unit tangent (the null vector of Fzeta, oriented by
+    the reference direction ref: Float[6]): it changes sign where the branch turns back in
+    p, whatever the unknowns. unit_multiplier: det(A - I), or for a neutral model (whose A
+    always has the multiplier 1) the product of lambda_j - 1 over the other multipliers.
+    """
     eye = jnp.eye(5)
     t = jnp.linalg.solve(jnp.concatenate([Fzeta, ref[None]]), jnp.eye(6)[5])
-    return jnp.stack([t[5] / jnp.linalg.norm(t), jnp.linalg.det(A - eye),
-                      jnp.linalg.det(A + eye), jnp.linalg.det(compound2(A) - jnp.eye(10))])
+    if neutral:
+        lam = jnp.linalg.eigvals(A)
+        other = jnp.arange(5) != jnp.argmin(jnp.abs(lam - 1))
+        unit = jnp.real(jnp.prod(jnp.where(other, lam - 1, 1)))
+    else:
+        unit = jnp.linalg.det(A - eye)
+    return jnp.stack([t[5] / jnp.linalg.norm(t), unit, jnp.linalg.det(A + eye),
+                      jnp.linalg.det(compound2(A) - jnp.eye(10))])
 
 
 class Correction(NamedTuple):
@@ -217,7 +227,8 @@ def correct(system: System, zeta0, n, c, tol, accept, max_iter) -> Correction:
             "done": jnp.asarray(False), "k": jnp.asarray(0)}
     s = jax.lax.while_loop(cond, iterate, init)
     ev = s["ev"]
-    return Correction(s["zeta"], s["res"], ev.Fzeta, ev.A, tests(ev.Fzeta, ev.A, n), ev.cause,
+    return Correction(s["zeta"], s["res"], ev.Fzeta, ev.A, tests(ev.Fzeta, ev.A, n, system.neutral),
+                      ev.cause,
                       ev.speed, ev.step_time, s["k"],
                       (s["res"] < accept) & (ev.cause == 0))
 
@@ -270,6 +281,13 @@ class Lanes:
 
 
 def left_null(A):
-    """The unit left null vector of A - I (the neutral speed mode's), Float[5]."""
-    U, _, _ = np.linalg.svd(np.asarray(A) - np.eye(5))
-    return U[:, -1]
+    """The unit left eigenvector of A: Float[5 5] for its multiplier nearest 1 (the neutral
+    speed mode's), Float[5]. For a map with a first integral E (FMCH's and VirtualPivot's
+    steps conserve the mechanical energy: the feet do not move and the legs are massless) it
+    is grad E, and with w along grad E an unfolded solution has beta = 0 exactly
+    (E(P^k(S)) = E(S) = E(S - beta w)); the nearest multiplier, not the null space of
+    A - I, so that a second multiplier near 1 (a period-2 branch near its period doubling,
+    A^2) does not pick another vector."""
+    lam, V = np.linalg.eig(np.asarray(A).T)
+    v = np.real(V[:, np.argmin(np.abs(lam - 1))])
+    return v / np.linalg.norm(v)

@@ -55,9 +55,9 @@ def stable(mult, neutral):
 
 
 def active_tests(system: System):
-    """Indices of the tests that mark special points of this system: det(A - I) only where
-    it is not the fold test (a gain freed) and not identically 0 (a neutral model)."""
-    unit = system.free_gain is not None and not system.neutral
+    """Indices of the tests that mark special points of this system: the unit-multiplier
+    test only where it is not the fold test itself (all five section components unknown)."""
+    unit = system.free_gain is not None or system.neutral
     return [k for k in range(len(TESTS)) if k != 1 or unit]
 
 
@@ -67,16 +67,23 @@ def classify(test, mult, neutral):
     m = np.asarray(mult)
     if neutral:
         m = np.delete(m, np.argmin(np.abs(m - 1)))
-    real = m[np.abs(m.imag) < 1e-6].real
     kind = TESTS[test]
     if kind == "fold":
         return kind
+    # a multiplier within CONFIRM of +-1 (at the crossing a double one may split into a
+    # pair 1 +- i eps)
     if kind == "unit_multiplier":
-        return kind if np.any(np.abs(real - 1) < CONFIRM) else None
+        return kind if np.any(np.abs(m - 1) < CONFIRM) else None
     if kind == "period_doubling":
-        return kind if np.any(np.abs(real + 1) < CONFIRM) else None
-    pair = m[(np.abs(m.imag) >= 1e-6) & (np.abs(m - 1) > CONFIRM)]  # not a split double 1
-    return kind if np.any(np.abs(np.abs(pair) - 1) < CONFIRM) else None
+        return kind if np.any(np.abs(m + 1) < CONFIRM) else None
+    # the bialternate test vanishes with any product lambda_i lambda_j = 1: a conjugate pair
+    # on the unit circle only where the product nearest 1 is such a pair's
+    i, j = np.triu_indices(len(m), 1)
+    k = np.argmin(np.abs(m[i] * m[j] - 1))
+    a, b = m[i[k]], m[j[k]]
+    pair = abs(a.imag) > 1e-6 and abs(a - np.conj(b)) < 1e-9 + 1e-6 * abs(a) and \
+        abs(a - 1) > CONFIRM  # not a double 1 split into a pair
+    return kind if pair and abs(abs(a) - 1) < CONFIRM else None
 
 
 def locate(lanes, intervals, max_iter=60, p_tol=1e-9, sigma_tol=1e-6):
@@ -142,8 +149,11 @@ def locate(lanes, intervals, max_iter=60, p_tol=1e-9, sigma_tol=1e-6):
             p, S, U = pt
             out[iv["lane"]].append(SpecialPoint(kind, p, S, U, mult, iv["index"],
                                                 rec["zeta"], float(f)))
-    for sp in out:
-        sp.sort(key=lambda s: s.index)
+    for i, sp in enumerate(out):  # a unit multiplier at a fold is that fold's own
+        folds = [s.p for s in sp if s.kind == "fold"]
+        out[i] = sorted((s for s in sp if s.kind != "unit_multiplier" or
+                         not any(abs(s.p - f) <= 1e-6 * max(1, abs(f)) for f in folds)),
+                        key=lambda s: s.index)
     return out
 
 
@@ -176,7 +186,7 @@ def _augmented_jacobian(system, zeta, q, ref, wrt, test):
     def G(zeta, q):
         s = dataclasses.replace(system, model=replace(system.model, **{wrt: q}))
         ev = evaluate(s, zeta)
-        return jnp.concatenate([ev.F, tests(ev.Fzeta, ev.A, ref)[test][None]])
+        return jnp.concatenate([ev.F, tests(ev.Fzeta, ev.A, ref, s.neutral)[test][None]])
 
     return jax.jacfwd(G, argnums=(0, 1))(zeta, q)
 

@@ -12,10 +12,12 @@ from btslip_jax.cache import atomic_write
 from btslip_jax.mechanics.model import build_model, parameters, replace
 
 KINDS = ("fold", "unit_multiplier", "period_doubling", "neimark_sacker")
-"""Special point kinds: fold (the branch turns back in p; a multiplier through +1 that is not
-the neutral one), unit_multiplier (a real multiplier through +1 where that is not a fold: a
-model without a neutral speed continued with a gain freed), period_doubling (a real
-multiplier through -1), neimark_sacker (a complex pair through modulus 1)."""
+"""Special point kinds: fold (the branch turns back in p: a saddle-node, where a multiplier
+passes +1, or, for a model whose gaits form a family by speed, also where that family turns
+in speed, the slowest or fastest gait, with no multiplier at 1); unit_multiplier (a real
+multiplier, other than a neutral one, through +1 where the branch does not turn: a gain
+freed, or a neutral model's family meeting another); period_doubling (a real multiplier
+through -1); neimark_sacker (a complex pair through modulus 1)."""
 
 
 class SpecialPoint(NamedTuple):
@@ -82,15 +84,15 @@ class Branch:
         return len(self.p)
 
     def ranges(self, stable=True):
-        """The parameter intervals [(lo, hi), ...] of consecutive points that are (un)stable."""
+        """The parameter intervals [(lo, hi), ...] spanned by runs of consecutive points that
+        are (un)stable (a run that passes a fold spans its points' min and max)."""
         out, start = [], None
         for i, s in enumerate(self.stable):
             if s == stable and start is None:
                 start = i
             if (s != stable or i == len(self) - 1) and start is not None:
-                end = i if s == stable else i - 1
-                lo, hi = sorted((float(self.p[start]), float(self.p[end])))
-                out.append((lo, hi))
+                run = self.p[start:(i + 1 if s == stable else i)]
+                out.append((float(run.min()), float(run.max())))
                 start = None
         return out
 
@@ -128,28 +130,35 @@ _ARRAYS = ("p", "S", "U", "speed", "step_time", "multipliers", "stable", "residu
            "zeta")
 
 
+def _stem(path):
+    """PATH without a .npz / .json ending (a name such as mu_0.3 keeps its dot)."""
+    path = Path(path)
+    return path.with_suffix("") if path.suffix in (".npz", ".json") else path
+
+
 def save_branch(branch: Branch, path):
     """Save as PATH.npz (the arrays) and PATH.json (param, stop, special points, settings,
     the model: `model_spec` and `basin.model_meta`, versions); both written atomically."""
     import io
 
-    path = Path(path).with_suffix("")
+    path = _stem(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
     np.savez(buf, **{k: getattr(branch, k) for k in _ARRAYS})
-    atomic_write(path.with_suffix(".npz"), buf.getvalue())
+    atomic_write(path.parent / f"{path.name}.npz", buf.getvalue())
     meta = {"param": branch.param, "stop": branch.stop, "settings": branch.settings,
             "special": [s.to_dict() for s in branch.special], "model": model_spec(branch.model),
             "model_leaves": model_meta(branch.model), "versions": versions()}
-    atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=1, default=str).encode())
+    atomic_write(path.parent / f"{path.name}.json",
+                 json.dumps(meta, indent=1, default=str).encode())
     return path
 
 
 def load_branch(path) -> Branch:
     """Inverse of `save_branch` (the model rebuilt from its spec)."""
-    path = Path(path).with_suffix("")
-    meta = json.loads(path.with_suffix(".json").read_text())
-    with np.load(path.with_suffix(".npz")) as a:
+    path = _stem(path)
+    meta = json.loads((path.parent / f"{path.name}.json").read_text())
+    with np.load(path.parent / f"{path.name}.npz") as a:
         arrays = {k: a[k] for k in _ARRAYS}
     return Branch(model=model_from_spec(meta["model"]), param=meta["param"],
                   special=tuple(SpecialPoint.from_dict(d) for d in meta["special"]),

@@ -29,10 +29,14 @@ from btslip_jax.mechanics.model import Model, parameters, replace
 from btslip_jax.simulation.progress import emit
 
 DEFAULTS = {"h": 0.02, "h_min": 1e-5, "h_max": 0.1, "max_points": 200, "max_iter": 8,
-            "period": 1}
+            "period": 1, "beta_max": 1e-7}
 """Default settings: h the first arclength step (units: the parameter's span |to - p0| and
 the state's SI units / rad), h_min / h_max its bounds, max_points, max_iter Newton
-evaluations of a correction."""
+evaluations of a correction, beta_max the largest unfolding parameter |beta| of a neutral
+model's point: beyond it the branch stops ("beta"). On a period-1 branch beta stays at the
+integration noise (~1e-12); from a period doubling of a neutral model the two-step map has,
+generically, no fixed point at the pinned speed: the orbit drifts along the speed family by
+an amount that grows with the period-2 amplitude, and beta measures that drift."""
 
 
 def names(model):
@@ -41,7 +45,10 @@ def names(model):
     return ("speed",) + tuple(parameters(model))
 
 
-def _check(model, param, to, free_gain):
+def check_arguments(model, param, to, free_gain=None):
+    """Check a continuation's arguments before anything is solved (ValueError naming the
+    problem: an unknown parameter with the valid ones, `to` outside the parameter's valid
+    range, a freed gain where the speed is not an outcome, ...). Returns (neutral, to)."""
     if not isinstance(model, Model):
         raise TypeError(f"model must be a btslip_jax Model, got {type(model).__name__}")
     valid = names(model)
@@ -87,7 +94,7 @@ def _start_state(gait):
 
 def _lane(model, gait, param, to, free_gain, period):
     """A lane's (System, zeta0, p0, to) from its start, before the start is corrected."""
-    neutral, to = _check(model, param, to, free_gain)
+    neutral, to = check_arguments(model, param, to, free_gain)
     S, U = _start_state(gait)
     if U is not None and U.shape == model.controller.gains().shape:
         model = replace(model, controller=model.controller.with_gains(jnp.asarray(U)))
@@ -149,10 +156,10 @@ def _begin(lanes, zeta0, p0, to, strict, direction=None, unfold=True):
             v, ratio, _ = _null(r["Fzeta"][i])
             if ratio > 1e-6:  # two near-null directions: a branch point
                 errors[i] = "start: the start is a branch point (two tangents)"
-            direction = np.sign(to[i] / lanes.systems[i].scale[5] - zeta0[i, 5])
+            towards = np.sign(to[i] / lanes.systems[i].scale[5] - zeta0[i, 5])
             if abs(v[5]) < 1e-9:
                 errors[i] = "start: the start is a fold (the branch does not move in p)"
-            t[i] = v * np.sign(v[5]) * direction
+            t[i] = v * np.sign(v[5]) * towards
         else:
             t[i] = tangent(r["Fzeta"][i], direction[i])
     if strict and errors[0] is not None:
@@ -209,10 +216,13 @@ def _run(lanes, zeta0, p0, to, strict=True, direction=None, unfold=True, progres
             for k in tests_on[i]:
                 if np.sign(prev["tests"][k]) * np.sign(rec["tests"][k]) < 0:
                     intervals.append({"lane": i, "index": len(points[i]) - 1, "test": k,
-                                      "zeta": prev["zeta"], "t": t[i], "a": 0.0,
-                                      "w": np.asarray(lanes.systems[i].w),
+                                      "zeta": prev["zeta"].copy(), "t": t[i].copy(), "a": 0.0,
+                                      "w": np.array(lanes.systems[i].w),
                                       "b": float(t[i] @ (rec["zeta"] - prev["zeta"])),
                                       "fa": prev["tests"][k], "fb": rec["tests"][k]})
+            if lanes.systems[i].neutral and abs(rec["zeta"][4]) > st["beta_max"]:
+                done[i], stop[i] = True, "beta"  # no gait of P^k: it drifts along the family
+                continue
             points[i].append(rec)
             zeta[i], t[i] = rec["zeta"], t_new
             if lanes.systems[i].neutral:  # keep the unfolding regular as the branch goes
@@ -240,7 +250,7 @@ def _record(system, r, i, t):
     p, S, U = pt
     tests = r["tests"][i].copy()
     tests[0] = t[5]  # the fold test from the oriented tangent (any constraint)
-    return {"p": p, "S": S, "U": U, "zeta": r["zeta"][i], "t": t, "A": r["A"][i],
+    return {"p": p, "S": S, "U": U, "zeta": r["zeta"][i].copy(), "t": t.copy(), "A": r["A"][i],
             "tests": tests, "residual": float(r["residual"][i]),
             "speed": float(r["speed"][i]), "step_time": float(r["step_time"][i])}
 
@@ -373,4 +383,4 @@ def switch_branch(branch: Branch, special, to, *, eps=1e-3, progress=None, **set
     a = Vt[-2:] @ t1  # the two-step map's null space holds t1 and the new direction
     t2 = Vt[-2:].T @ np.array([-a[1], a[0]])
     return _run(lanes, zeta0[None], [p0], [to], direction=(t2 / np.linalg.norm(t2))[None],
-                unfold=False, progress=progress, label="period 2")
+                unfold=False, progress=progress, label="period 2")[0]

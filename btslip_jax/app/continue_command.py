@@ -8,7 +8,7 @@ branch (`save_branch`), `--plot` draws `figures.branch_figure`.
 
 Units: the continued parameter in the library's units (SI / rad; m/s for "speed"); in the
 printed section states the trunk angle and rate are in degrees (phi deg, phid deg/s), as in
-every command. The arguments are checked (`continuation._check`: the parameter's name, `to`
+every command. The arguments are checked (`continuation.check_arguments`: the parameter's name, `to`
 in its valid range, a freed gain) before the gait is sought, so bad input fails in a second,
 before anything compiles.
 """
@@ -91,12 +91,12 @@ def _readable(result):
 
 def cmd_continue(args):
     """Continue the gait of --model at --from-speed in --param towards --to."""
-    from btslip_jax.analysis.continuation import _check, continuation
+    from btslip_jax.analysis.continuation import check_arguments, continuation
     from btslip_jax.analysis.gait import find_gait
     from btslip_jax.app.memo import gait_of, memo
 
     model = make_model(args)
-    _check(model, args.param, args.to, args.free_gain)  # before any compilation
+    check_arguments(model, args.param, args.to, args.free_gain)  # before any compilation
     args.progress.line(f"finding the starting gait ({args.model}, {args.speed} m/s; the first "
                        "run compiles)...")
     try:
