@@ -118,19 +118,41 @@ def test_stops_at_to_exactly_and_saves(fmch, gait, tmp_path):
 
 
 def test_fan_lanes_equal_single_branches(fmch):
-    """Three G values in one batched call: each lane follows its own branch, point for
-    point the branch that a single call gives."""
-    values = [0.22, 0.26, 0.30]
-    starts = [bj.find_gait(bj.replace(fmch, G=g), 1.0) for g in values]
-    fan = bj.continuation_fan(fmch, starts, "speed", 1.05, "G", values)
-    assert [b.stop for b in fan] == ["to"] * 3
-    for g, start, lane in zip(values, starts, fan, strict=True):
-        one = bj.continuation(bj.replace(fmch, G=g), start, "speed", 1.05)
+    """16 G values in one batched call (16 lanes: XLA on CPU has miscompiled a pattern of
+    this package's at 16 lanes and more, see `System.inputs`): each lane follows its own
+    branch, point for point the branch that a single call gives."""
+    values = np.linspace(0.16, 0.36, 16)
+    starts = [bj.find_gait(bj.replace(fmch, G=float(g)), 1.0) for g in values]
+    fan = bj.continuation_fan(fmch, starts, "speed", 1.02, "G", values, locate=False)
+    assert [b.stop for b in fan] == ["to"] * 16
+    for g, start, lane in list(zip(values, starts, fan, strict=True))[::5]:
+        one = bj.continuation(bj.replace(fmch, G=float(g)), start, "speed", 1.02, locate=False)
         assert len(one) == len(lane)
         np.testing.assert_allclose(lane.S, one.S, rtol=0, atol=1e-10)
         assert bj.parameters(lane.model)["G"] == g
     # the lanes differ: G moves the gait
-    assert np.max(np.abs(fan[0].S[-1] - fan[2].S[-1])) > 1e-3
+    assert np.max(np.abs(fan[0].S[-1] - fan[-1].S[-1])) > 1e-3
+
+
+def test_inputs_of_16_lanes_are_each_lanes_own():
+    """The raw inputs of the augmented system, vmapped over 16 lanes, lane by lane."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from btslip_jax.analysis.augmented import System, stack
+
+    rng = np.random.default_rng(0)
+    for param, neutral, free_gain in (("speed", True, None), ("G", True, None),
+                                      ("mu", False, None), ("mu", False, 0)):
+        systems = [System(bj.fmch(), jnp.asarray(1.0 + 0.01 * i), jnp.eye(5)[0],
+                          jnp.asarray(np.r_[np.ones(5), 0.05]), param, free_gain, neutral)
+                   for i in range(16)]
+        Z = rng.normal(size=(16, 6))
+        batched = eqx.filter_jit(eqx.filter_vmap(lambda s, z: s.inputs(s.scale * z)))(
+            stack(systems), jnp.asarray(Z))
+        for i, s in enumerate(systems):
+            np.testing.assert_array_equal(np.asarray(batched[i]),
+                                          np.asarray(s.inputs(s.scale * jnp.asarray(Z[i]))))
 
 
 @pytest.mark.slow
@@ -147,8 +169,14 @@ def test_fold_location_derivative_matches_central_differences(fmch, slow_branch)
     fd = (hi.p - lo.p) / (2 * h)
     assert abs(fd) > 1e-3  # the fold moves with G
     assert abs(d["dp"] - fd) <= 1e-5 * abs(fd)
+    # S at a fold is linear in the arclength where p is quadratic: locate it to 1e-10 along
+    # the arc and difference over a wider h (1e-3 G), so that its location error (~1e-10)
+    # stays 1e-4 of the difference; the tolerance is 1e-4 relative for that reason
+    h = 1e-3 * G
+    lo = bj.relocate(slow_branch, fold, sigma_tol=1e-10, G=G - h)
+    hi = bj.relocate(slow_branch, fold, sigma_tol=1e-10, G=G + h)
     fd_S = (hi.S - lo.S) / (2 * h)
-    np.testing.assert_allclose(d["dS"], fd_S, rtol=0, atol=1e-5 * np.max(np.abs(fd_S)))
+    np.testing.assert_allclose(d["dS"], fd_S, rtol=0, atol=1e-4 * np.max(np.abs(fd_S)))
 
 
 @pytest.fixture(scope="module")
@@ -208,3 +236,29 @@ def test_ns_point_agrees_with_a_brute_force_scan(ham_branch):
     j = np.flatnonzero(np.sign(mod[:-1]) != np.sign(mod[1:]))[0]
     p_scan = p[j] - mod[j] * (p[j + 1] - p[j]) / (mod[j + 1] - mod[j])
     assert abs(ns.p - p_scan) < 1e-6 * abs(ns.p) + 1e-12
+
+
+@pytest.mark.slow
+def test_period_doubling_and_the_two_step_map(fmch, gait):
+    """FMCH in G at 1 m/s: a period doubling (a multiplier through -1) near G = 0.722; the
+    two-step map switched onto there has asymmetric steps, and for this neutral model no
+    gait at the pinned speed: the unfolding parameter (the drift along the speed family per
+    two steps) grows from 0 with the steps' asymmetry until the branch stops ("beta")."""
+    b = bj.continuation(fmch, gait, "G", 0.8)
+    pd = [s for s in b.special if s.kind == "period_doubling"]
+    assert len(pd) == 1 and 0.70 < pd[0].p < 0.74
+    assert np.min(np.abs(pd[0].multipliers + 1)) < 1e-6
+    assert b.stable[b.p < pd[0].p - 1e-3].all() and not b.stable[b.p > pd[0].p + 1e-3].any()
+    assert bj.switch_branch(b, pd[0], 0.9, max_points=40).stop == "beta"
+    two = bj.switch_branch(b, pd[0], 0.9, max_points=8, beta_max=1e-2)  # follow the drift
+    assert two.settings["period"] == 2 and len(two) == 8
+    beta = np.abs(two.zeta[:, 4])
+    k = len(two) - 1
+    model = bj.replace(fmch, G=float(two.p[k]))
+    S1, _ = bj.step_map(model, two.S[k])
+    S2, _ = bj.step_map(model, np.asarray(S1))
+    asym = np.max(np.abs(np.asarray(S1) - two.S[k]))
+    assert asym > 1e-3  # the two steps differ
+    drift = np.linalg.norm(np.asarray(S2) - two.S[k])
+    assert drift == pytest.approx(beta[k], rel=1e-2)  # P^2(S) - S = -beta w, |w| = 1
+    assert beta[k] > 1e3 * beta[0]  # it grows with the asymmetry

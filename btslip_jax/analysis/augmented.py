@@ -69,14 +69,29 @@ class System(eqx.Module):
     def pinned(self):
         return self.neutral or self.free_gain is not None
 
+    def selection(self):
+        """(D: Float[r 6], c: Float[r]) with the raw inputs r = D z + c speed (numpy)."""
+        rows = ([5 if self.param == "speed" else None] + [0, 1, 2, 3] if self.pinned
+                else [0, 1, 2, 3, 4])
+        rows += ([4] if self.free_gain is not None else []) + \
+            ([5] if self.param != "speed" else [])
+        D, c = np.zeros((len(rows), 6)), np.zeros(len(rows))
+        for i, j in enumerate(rows):
+            if j is None:
+                c[i] = 1.0  # the pinned speed
+            else:
+                D[i, j] = 1.0
+        return D, c
+
     def inputs(self, z):
-        """The raw inputs r = (S: Float[5], the freed gain, p if a model field) at z."""
-        x, p = z[:5], z[5]
-        S = jnp.concatenate([(p if self.param == "speed" else self.speed)[None], x[:4]]) \
-            if self.pinned else x
-        extras = ([x[4]] if self.free_gain is not None else []) + \
-            ([p] if self.param != "speed" else [])
-        return jnp.concatenate([S, jnp.stack(extras)]) if extras else S
+        """The raw inputs r = (S: Float[5], the freed gain, p if a model field) at z.
+
+        A matrix product, not slices and a concatenate: XLA on CPU (jaxlib 0.10.2, AVX2)
+        miscompiles `jnp.concatenate([(s * z)[5][None], (s * z)[:4]])` under `vmap` with 16
+        or more lanes (every other lane comes out shifted; tests/test_continuation.py keeps
+        a check of it)."""
+        D, c = self.selection()
+        return jnp.asarray(D) @ z + jnp.asarray(c) * self.speed
 
     def point(self, zeta):
         """(p, S: Float[5], U: Float[m]) at a concrete zeta; None where p is outside its
@@ -144,7 +159,7 @@ def evaluate(system: System, zeta) -> Evaluation:
         return out[0], out
 
     Jr, (S1, cause, L, T) = jax.jacfwd(walk, has_aux=True)(r)
-    D = jax.jacfwd(system.inputs)(z)  # d r / d z, a constant selection
+    D = jnp.asarray(system.selection()[0])  # d r / d z
     dbeta = jax.jacfwd(system.beta)(z)
     F = S1 - r[:5] + system.beta(z) * system.w
     Fz = Jr @ D - D[:5] + system.w[:, None] * dbeta[None, :]
@@ -183,7 +198,7 @@ class Correction(NamedTuple):
     """A corrected point: zeta: Float[6]; residual max |F|; Fzeta, A, tests, cause, speed,
     step_time at zeta (`Evaluation`, `tests` with the constraint's n as the reference: the
     fold test is meaningful for an arclength constraint only); evaluations of F; converged
-    (residual below `accept`, every step walks)."""
+    (residual below `accept`, every step walks, finite Jacobians)."""
 
     zeta: jax.Array
     residual: jax.Array
@@ -230,7 +245,8 @@ def correct(system: System, zeta0, n, c, tol, accept, max_iter) -> Correction:
     return Correction(s["zeta"], s["res"], ev.Fzeta, ev.A, tests(ev.Fzeta, ev.A, n, system.neutral),
                       ev.cause,
                       ev.speed, ev.step_time, s["k"],
-                      (s["res"] < accept) & (ev.cause == 0))
+                      (s["res"] < accept) & (ev.cause == 0) & jnp.all(jnp.isfinite(ev.A)) &
+                      jnp.all(jnp.isfinite(ev.Fzeta)))
 
 
 correct_batch = eqx.filter_jit(
@@ -265,6 +281,8 @@ class Lanes:
 
     def set_w(self, i, w):
         """Lane i's unfolding direction (a neutral model's) set to w: Float[5]."""
+        w = np.asarray(w, float)
+        w = -w if w @ np.asarray(self.systems[i].w) < 0 else w  # keep its orientation
         self.systems[i] = dataclasses.replace(self.systems[i], w=jnp.asarray(w))
         self.stacked = eqx.tree_at(lambda s: s.w, self.stacked, self.stacked.w.at[i].set(w))
 

@@ -207,16 +207,16 @@ def special_sensitivity(branch, special: SpecialPoint, wrt):
                                  test)
     dzeta = -np.linalg.solve(np.asarray(Gz), np.asarray(Gq))
     dz = np.asarray(system.scale) * dzeta
-    D = np.asarray(jax.jacfwd(system.inputs)(jnp.asarray(np.asarray(system.scale) *
-                                                          special.zeta)))
+    D = system.selection()[0]
     return {"dp": float(dz[5]), "dS": D[:5] @ dz, "wrt": wrt, "value": q}
 
 
-def relocate(branch, special: SpecialPoint, **changes) -> SpecialPoint:
+def relocate(branch, special: SpecialPoint, sigma_tol=1e-6, **changes) -> SpecialPoint:
     """The special point `special` of `branch` found again for the model with `changes`
     (`replace` keywords): corrected from the old point, then located along the new branch
-    in a bracket widened until the test function changes sign. Raises RuntimeError where
-    it cannot be bracketed."""
+    in a bracket widened until the test function changes sign, to `sigma_tol` in the
+    arclength (`locate`; at a fold p is quadratic in the arclength, S linear: a small
+    sigma_tol locates S). Raises RuntimeError where it cannot be bracketed."""
     lanes = lane_at(branch, special.zeta, **changes)
     test = TESTS.index(special.kind)
     t = _direction(branch, special)
@@ -231,7 +231,8 @@ def relocate(branch, special: SpecialPoint, **changes) -> SpecialPoint:
         if fa is not None and fb is not None and np.sign(fa) * np.sign(fb) < 0:
             found = locate(lanes, [{"lane": 0, "index": special.index, "test": test,
                                     "zeta": z1, "t": t1, "a": -width, "b": width,
-                                    "fa": fa, "fb": fb, "w": lanes.systems[0].w}])[0]
+                                    "fa": fa, "fb": fb, "w": lanes.systems[0].w}],
+                           sigma_tol=sigma_tol)[0]
             if found:
                 return found[0]
             break

@@ -340,6 +340,8 @@ def branch_figure(branches, path, y="speed", *, labels=None, title=None):
     kinds, top_mod = [], 1.0
     for j, (b, label) in enumerate(zip(branches, labels, strict=True)):
         color = colors[j % len(colors)] if len(branches) > 1 else "k"
+        if not len(b):  # a lane that did not start: nothing to draw
+            continue
         p, v = np.asarray(b.p, float), _branch_y(b, y)
         for a, e in _runs(b.stable):
             top.plot(p[a:e], v[a:e], color=color, lw=1.6, ls="-" if b.stable[a] else "--")
