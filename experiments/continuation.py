@@ -15,8 +15,10 @@ Writes experiments/results/continuation.json (the summary the docs quote),
 experiments/results/continuation/*.npz|json (every branch: `bj.load_branch`) and the figures
 experiments/results/continuation_{fmch,fmch_fan,nmf}.png.
 
-Run: python experiments/continuation.py [--part fmch|nmf|all]   (all: ~20 min on 2 cores,
-most of it compilation: each parameter name is a compilation of its own)
+Run: python experiments/continuation.py [--part fmch|nmf|walks|all]   (all: ~20 min on 2
+cores, most of it compilation: each parameter name is a compilation of its own; walks: the
+stable nmF gaits found, walked, from the saved branches; ift: the derivative of nmF's fold in
+HAM_G with respect to mu, against central differences)
 """
 
 import argparse
@@ -50,8 +52,9 @@ def save(b, name):
     return summary(b)
 
 
-def walk_check(model, S, steps=100, kick=(0.0, 0.0, 0.0, 0.005, 0.05)):
-    """Walk `steps` from S + kick; (steps walked, cause, max |S_k - S| over the last 10)."""
+def walk_check(model, S, steps, kick):
+    """Walk `steps` from S + kick (Float[5]); (steps walked, cause, max |S_k - S| over the
+    last 10 sections)."""
     import btslip_jax as bj
 
     w = bj.walk_jit(model, np.asarray(S) + np.asarray(kick), steps)
@@ -162,43 +165,88 @@ def nmf_part(log):
         log(f"reading {label}: {readings[label]}")
     res["readings"] = readings
     branches, labels = [], []
-    levers = [res["levers"][k]["name"] for k in range(3)] + ["HAM_G"]
+    levers = [res["levers"][k]["name"] for k in range(3)] + ["HAM_G", "RF_G"]
     res["continuations"] = {}
     for name in dict.fromkeys(levers):
         i = sens.names.index(name)
-        p0, d = float(sens.values[i]), float(sens.d_modulus[i, lead])
-        # towards a smaller speed multiplier: far enough for it to cross 1 at the slope
-        span = max(3 * (np.abs(sens.multipliers[lead]) - 1) / abs(d), 0.05 * abs(p0))
-        to = p0 - np.sign(d) * span
-        t = time.perf_counter()
-        try:
+        p0 = float(sens.values[i])
+        span = 0.1 if name.endswith("phi_ref") else 0.05 * abs(p0)  # rad, or 5 %
+        for sign in (-1, 1):  # both ways: a stable part can lie past a fold
+            to = p0 + sign * span
+            t = time.perf_counter()
             b = bj.continuation(m, g, name, to, max_points=150)
-        except ValueError as err:  # `to` outside the parameter's range: stop at its edge
-            log(f"{name}: {err}")
-            continue
-        s = save(b, f"nmf_{name}")
-        s["to"] = to
-        stable = np.flatnonzero(b.stable)
-        if stable.size:
-            k = stable[np.argmin(np.abs(b.p[stable] - p0))]  # the stable gait nearest Table 3
-            model = bj.replace(m, **{name: float(b.p[k])})
-            s["nearest_stable"] = {"p": float(b.p[k]), "relative_change": float(b.p[k] / p0 - 1),
-                                   "S": b.S[k].tolist(), "speed": float(b.speed[k]),
-                                   "multipliers_abs": np.abs(b.multipliers[k]).tolist(),
-                                   "walk": walk_check(model, b.S[k])}
-        res["continuations"][name] = s
-        log(f"nmF {name} {p0:.6g} -> {to:.6g} ({time.perf_counter() - t:.0f} s): {s}")
-        branches.append(b)
-        labels.append(name)
-    if branches:
-        branch_figure(branches[-1:], OUT / "continuation_nmf.png", labels=labels[-1:],
-                      title="nmF: gaits by the HAM reflex gain (speed free)")
+            key = f"{name}_{'down' if sign < 0 else 'up'}"
+            s = save(b, f"nmf_{key}")
+            s["to"] = to
+            stable = np.flatnonzero(b.stable)
+            if stable.size:
+                k = stable[np.argmin(np.abs(b.p[stable] - p0))]  # the one nearest Table 3
+                model = bj.replace(m, **{name: float(b.p[k])})
+                s["nearest_stable"] = {
+                    "p": float(b.p[k]), "relative_change": float(b.p[k] / p0 - 1),
+                    "S": b.S[k].tolist(), "speed": float(b.speed[k]),
+                    "multipliers_abs": np.abs(b.multipliers[k]).tolist(),
+                    "walk_phid_0.01": walk_check(model, b.S[k], 200, (0, 0, 0, 0, 0.01)),
+                    "walk_phid_0.1": walk_check(model, b.S[k], 200, (0, 0, 0, 0, 0.1))}
+            res["continuations"][key] = s
+            log(f"nmF {name} {p0:.6g} -> {to:.6g} ({time.perf_counter() - t:.0f} s): {s}")
+            branches.append(b)
+            labels.append(key)
+    ham = [b for b, k in zip(branches, labels, strict=True) if k.startswith("HAM_G")]
+    if ham:
+        branch_figure(ham, OUT / "continuation_nmf.png", labels=["HAM_G down", "HAM_G up"],
+                      title="nmF: gaits by the HAM reflex gain G_HAM (1/N), speed free")
     return res
+
+
+def walks_part(log):
+    """Every stable part of the saved nmF branches: its most stable point (smallest leading
+    modulus) walked 200 steps from the gait and after kicks of the trunk rate."""
+    import btslip_jax as bj
+
+    out = {}
+    for path in sorted((OUT / "continuation").glob("nmf_*.json")):
+        b = bj.load_branch(path)
+        stable = np.flatnonzero(b.stable)
+        if not stable.size:
+            continue
+        k = stable[np.argmin(np.abs(b.multipliers[stable, 0]))]
+        p0 = bj.parameters(b.model)[b.param]
+        model = bj.replace(b.model, **{b.param: float(b.p[k])})
+        row = {"p": float(b.p[k]), "relative_change": float(b.p[k] / p0 - 1),
+               "speed": float(b.speed[k]), "S": b.S[k].tolist(),
+               "multipliers_abs": np.abs(b.multipliers[k]).round(6).tolist()}
+        for kick in (0.0, 0.01, 0.05, 0.1):
+            row[f"walk_phid_{kick}"] = walk_check(model, b.S[k], 200, (0, 0, 0, 0, kick))
+        out[path.stem] = row
+        log(f"{path.stem}: {row}")
+    return out
+
+
+def ift_part(log):
+    """How the HAM gain at which nmF's speed mode crosses 1 (the fold of the HAM_G branch,
+    fast side) moves with mu: the implicit function theorem against central differences of
+    the fold re-located at mu +- h."""
+    import btslip_jax as bj
+
+    b = bj.load_branch(OUT / "continuation" / "nmf_HAM_G_up")
+    fold = next(s for s in b.special if s.kind == "fold")
+    mu = bj.parameters(b.model)["mu"]
+    t = time.perf_counter()
+    d = bj.special_sensitivity(b, fold, "mu")
+    t_ift = time.perf_counter() - t
+    h = 1e-4
+    lo, hi = (bj.relocate(b, fold, mu=mu + s * h) for s in (-1, 1))
+    fd = (hi.p - lo.p) / (2 * h)
+    out = {"fold_HAM_G": fold.p, "d_fold_HAM_G_d_mu_ift": d["dp"], "central_difference": fd,
+           "relative_difference": abs(d["dp"] - fd) / abs(fd), "h": h, "ift_s": t_ift}
+    log(f"nmF fold in HAM_G vs mu: {out}")
+    return out
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--part", choices=("fmch", "nmf", "all"), default="all")
+    ap.add_argument("--part", choices=("fmch", "nmf", "walks", "ift", "all"), default="all")
     args = ap.parse_args()
     import btslip_jax as bj  # noqa: F401 (float64, the cache)
     from btslip_jax.analysis.basin import versions
@@ -215,6 +263,10 @@ def main():
         res["fmch"] = fmch_part(log)
     if args.part in ("nmf", "all"):
         res["nmf"] = nmf_part(log)
+    if args.part in ("walks", "all"):
+        res["nmf_walks"] = walks_part(log)
+    if args.part in ("ift", "all"):
+        res["nmf_ift"] = ift_part(log)
     res["versions"] = versions()
     res[f"wall_s_{args.part}"] = time.perf_counter() - t0
     path.write_text(json.dumps(res, indent=1, default=float))

@@ -149,12 +149,26 @@ def locate(lanes, intervals, max_iter=60, p_tol=1e-9, sigma_tol=1e-6):
             p, S, U = pt
             out[iv["lane"]].append(SpecialPoint(kind, p, S, U, mult, iv["index"],
                                                 rec["zeta"], float(f)))
-    for i, sp in enumerate(out):  # a unit multiplier at a fold is that fold's own
-        folds = [s.p for s in sp if s.kind == "fold"]
-        out[i] = sorted((s for s in sp if s.kind != "unit_multiplier" or
-                         not any(abs(s.p - f) <= 1e-6 * max(1, abs(f)) for f in folds)),
-                        key=lambda s: s.index)
+    for i, sp in enumerate(out):
+        out[i] = sorted(_distinct(sp), key=lambda s: s.index)
     return out
+
+
+_RANK = {"fold": 0, "unit_multiplier": 1, "period_doubling": 2, "neimark_sacker": 3}
+
+
+def _distinct(points):
+    """One special point per location: a unit multiplier at a fold is the fold's own, and a
+    Neimark-Sacker test that vanishes where a real multiplier passes +1 (its product with
+    the neutral one is 1) is that crossing's; the first kind of `_RANK` is kept."""
+    kept = []
+    for s in sorted(points, key=lambda s: _RANK[s.kind]):
+        if s.kind in ("unit_multiplier", "neimark_sacker") and any(
+                k.kind in ("fold", "unit_multiplier") and k.kind != s.kind and
+                abs(s.p - k.p) <= 1e-6 * max(1, abs(k.p)) for k in kept):
+            continue
+        kept.append(s)
+    return kept
 
 
 def lane_at(branch, zeta, **changes) -> Lanes:

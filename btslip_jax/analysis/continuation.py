@@ -186,6 +186,7 @@ def _run(lanes, zeta0, p0, to, strict=True, direction=None, unfold=True, progres
         if not done[i]:
             points[i].append(_record(lanes.systems[i], r0, i, t[i]))
     e_p = np.eye(6)[5]
+    reported = None
     while not done.all():
         pred = zeta + h[:, None] * t
         cross = (pred[:, 5] - to_z) * (zeta[:, 5] - to_z) <= 0
@@ -235,9 +236,11 @@ def _run(lanes, zeta0, p0, to, strict=True, direction=None, unfold=True, progres
             elif len(points[i]) >= st["max_points"]:
                 done[i], stop[i] = True, "max_points"
         n_done = sum(len(p) for p in points)
-        emit(progress, {"label": label, "done": n_done, "total": B * st["max_points"],
-                        "unit": "points", "line": f"[{label}] {n_done} points, "
-                        f"{int(done.sum())}/{B} branches done"})
+        if (n_done, int(done.sum())) != reported:  # a point or a branch more
+            reported = (n_done, int(done.sum()))
+            emit(progress, {"label": label, "done": n_done, "total": B * st["max_points"],
+                            "unit": "points", "line": f"[{label}] {n_done} points, "
+                            f"{reported[1]}/{B} branches done"})
     special = locate(lanes, intervals) if st.get("locate", True) else [[] for _ in range(B)]
     return [_branch(lanes.systems[i], points[i], special[i], stop[i], st) for i in range(B)]
 
