@@ -117,6 +117,7 @@ def test_stops_at_to_exactly_and_saves(fmch, gait, tmp_path):
     assert bj.parameters(c.model) == bj.parameters(b.model) and c.model.rtol == RTOL
 
 
+@pytest.mark.slow
 def test_fan_lanes_equal_single_branches(fmch):
     """16 G values in one batched call (16 lanes: XLA on CPU has miscompiled a pattern of
     this package's at 16 lanes and more, see `System.inputs`): each lane follows its own
