@@ -93,7 +93,7 @@ def _start_state(gait):
 
 
 def _lane(model, gait, param, to, free_gain, period):
-    """A lane's (System, zeta0, p0, to) from its start, before the start is corrected."""
+    """A lane's (System, zeta0, to) from its start, before the start is corrected."""
     neutral, to = check_arguments(model, param, to, free_gain)
     S, U = _start_state(gait)
     if U is not None and U.shape == model.controller.gains().shape:
@@ -107,17 +107,17 @@ def _lane(model, gait, param, to, free_gain, period):
     scale = np.r_[np.ones(5), abs(to - p0)]
     system = System(model, jnp.asarray(S[0]), jnp.eye(5)[0], jnp.asarray(scale), param,
                     free_gain, neutral, period)
-    return system, np.r_[x, p0] / scale, p0, to
+    return system, np.r_[x, p0] / scale, to
 
 
 def _null(Fzeta):
-    """The null vector of Fzeta: Float[5 6] by SVD, and the ratio of its two smallest
-    singular values (small: the branch is regular there)."""
+    """The null vector of Fzeta: Float[5 6] by SVD, and its smallest singular value over its
+    largest (about 0: a second null direction, a branch point)."""
     _, s, Vt = np.linalg.svd(Fzeta)
-    return Vt[-1], s[-1] / s[0] if s.size == 6 else 0.0, s
+    return Vt[-1], s[-1] / s[0]
 
 
-def _begin(lanes, zeta0, p0, to, strict, direction=None, unfold=True):
+def _begin(lanes, zeta0, to, strict, direction=None, unfold=True):
     """Correct the lanes' starts: the residual there, the unfolding direction w of a neutral
     model, the corrected start, its tangent towards `to` (or along `direction`, branch
     switching; unfold False keeps the systems' w). Returns (the corrections at the starts,
@@ -153,8 +153,8 @@ def _begin(lanes, zeta0, p0, to, strict, direction=None, unfold=True):
                                      f"{r['residual'][i]:.3g})")
             continue
         if direction is None:
-            v, ratio, _ = _null(r["Fzeta"][i])
-            if ratio > 1e-6:  # two near-null directions: a branch point
+            v, ratio = _null(r["Fzeta"][i])
+            if ratio < 1e-10:  # two null directions: a branch point
                 errors[i] = "start: the start is a branch point (two tangents)"
             towards = np.sign(to[i] / lanes.systems[i].scale[5] - zeta0[i, 5])
             if abs(v[5]) < 1e-9:
@@ -167,11 +167,11 @@ def _begin(lanes, zeta0, p0, to, strict, direction=None, unfold=True):
     return r, t, errors
 
 
-def _run(lanes, zeta0, p0, to, strict=True, direction=None, unfold=True, progress=None,
+def _run(lanes, zeta0, to, strict=True, direction=None, unfold=True, progress=None,
          label="branch"):
     """Continue every lane; returns one Branch per lane."""
     st, B = lanes.settings, lanes.B
-    r0, t, errors = _begin(lanes, zeta0, p0, to, strict, direction, unfold)
+    r0, t, errors = _begin(lanes, zeta0, to, strict, direction, unfold)
     scale = np.stack([np.asarray(s.scale) for s in lanes.systems])
     to_z = np.asarray(to) / scale[:, 5]
     zeta = r0["zeta"].copy()
@@ -321,9 +321,9 @@ def continuation(model, gait, param, to, *, free_gain=None, progress=None, **set
     point at the start).
     """
     st = _settings_of(model, settings)
-    system, zeta0, p0, to = _lane(model, gait, param, to, free_gain, st["period"])
+    system, zeta0, to = _lane(model, gait, param, to, free_gain, st["period"])
     lanes = Lanes([system], st)
-    return _run(lanes, zeta0[None], [p0], [to], progress=progress, label="continuation")[0]
+    return _run(lanes, zeta0[None], [to], progress=progress, label="continuation")[0]
 
 
 def continuation_fan(model, gaits, param, to, over, values, *, free_gain=None, progress=None,
@@ -351,8 +351,8 @@ def continuation_fan(model, gaits, param, to, over, values, *, free_gain=None, p
         except ValueError as err:
             raise ValueError(f"{over} = {v!r}: {err}") from None
         lanes.append(_lane(m, g, param, to, free_gain, st["period"]))
-    systems, zeta0, p0, to = zip(*lanes, strict=True)
-    return _run(Lanes(list(systems), st), np.stack(zeta0), list(p0), list(to), strict=False,
+    systems, zeta0, to = zip(*lanes, strict=True)
+    return _run(Lanes(list(systems), st), np.stack(zeta0), list(to), strict=False,
                 progress=progress, label="fan")
 
 
@@ -374,7 +374,7 @@ def switch_branch(branch: Branch, special, to, *, eps=1e-3, progress=None, **set
     st["eps"] = float(eps)
     model = branch.model if branch.param == "speed" else \
         replace(branch.model, **{branch.param: special.p})
-    s1, zeta0, p0, to = _lane(model, special, branch.param, to,
+    s1, zeta0, to = _lane(model, special, branch.param, to,
                               branch.settings["free_gain"], 1)
     one, e_p = np.ones(1, int), np.eye(6)[5][None]
     lanes = Lanes([s1], st)
@@ -385,5 +385,5 @@ def switch_branch(branch: Branch, special, to, *, eps=1e-3, progress=None, **set
     Vt = np.linalg.svd(lanes.correct(zeta0[None], e_p, zeta0[None, 5], one)["Fzeta"][0])[2]
     a = Vt[-2:] @ t1  # the two-step map's null space holds t1 and the new direction
     t2 = Vt[-2:].T @ np.array([-a[1], a[0]])
-    return _run(lanes, zeta0[None], [p0], [to], direction=(t2 / np.linalg.norm(t2))[None],
+    return _run(lanes, zeta0[None], [to], direction=(t2 / np.linalg.norm(t2))[None],
                 unfold=False, progress=progress, label="period 2")[0]
