@@ -64,6 +64,22 @@ def walk_check(model, S, steps, kick):
             "final_deviation": float(np.max(np.abs(tail - np.asarray(S))))}
 
 
+def both_ways(m, g, param, lo, hi, res, log):
+    """The FMCH branches in `param` from the gait g down to lo and up to hi, saved and
+    summarized in res as PARAM_down and PARAM_up; returns (down, up)."""
+    import btslip_jax as bj
+
+    t = time.perf_counter()
+    out = []
+    for way, to in (("down", lo), ("up", hi)):
+        b = bj.continuation(m, g, param, to)
+        res[f"{param}_{way}"] = save(b, f"fmch_{param}_{way}")
+        out.append(b)
+    log(f"FMCH {param}: down {res[f'{param}_down']}\n  up {res[f'{param}_up']} "
+        f"({time.perf_counter() - t:.0f} s)")
+    return out
+
+
 def fmch_part(log):
     import btslip_jax as bj
     from btslip_jax.app.figures import branch_figure
@@ -71,20 +87,10 @@ def fmch_part(log):
     res = {}
     m = bj.fmch()
     g = bj.find_gait(m, 1.0)
-    t = time.perf_counter()
-    down = bj.continuation(m, g, "speed", 0.5)
-    up = bj.continuation(m, g, "speed", 1.5)
-    res["speed_down"], res["speed_up"] = save(down, "fmch_speed_down"), save(up, "fmch_speed_up")
-    log(f"FMCH speed: down {res['speed_down']}\n  up {res['speed_up']} "
-        f"({time.perf_counter() - t:.0f} s)")
+    down, up = both_ways(m, g, "speed", 0.5, 1.5, res, log)
     branch_figure([down, up], OUT / "continuation_fmch.png", labels=["to 0.5 m/s", "to 1.5 m/s"],
                   title="FMCH (G = 0.26 m/rad): gaits by speed")
-    t = time.perf_counter()
-    g_down = bj.continuation(m, g, "G", 0.0)
-    g_up = bj.continuation(m, g, "G", 1.0)
-    res["G_down"], res["G_up"] = save(g_down, "fmch_G_down"), save(g_up, "fmch_G_up")
-    log(f"FMCH G at 1 m/s: down {res['G_down']}\n  up {res['G_up']} "
-        f"({time.perf_counter() - t:.0f} s)")
+    _, g_up = both_ways(m, g, "G", 0.0, 1.0, res, log)
     pd = [s for s in g_up.special if s.kind == "period_doubling"]
     if pd:
         two = bj.switch_branch(g_up, pd[0], 1.0, max_points=60)

@@ -88,21 +88,24 @@ def test_fold_agrees_with_a_brute_force_scan(fmch, slow_branch):
     corrected along the bracketing arc (no test function used), refined by a parabola."""
     b = slow_branch
     fold = next(s for s in b.special if s.kind == "fold")
-    k = fold.index
-    lanes = lane_at(b, fold.zeta)
-    z0, z1 = b.zeta[k], b.zeta[k + 1]
-    t = (z1 - z0) / np.linalg.norm(z1 - z0)
-    p = []
-    for s in np.linspace(0.0, t @ (z1 - z0), 401):
-        r = lanes.correct((z0 + s * t)[None], t[None], np.array([t @ z0 + s]))
-        assert r["converged"][0]
-        p.append(r["zeta"][0, 5] * b.settings["scale"])
-    p = np.array(p)
+    p = np.array([r["zeta"][5] * b.settings["scale"] for r in _arc_scan(b, fold, 401)])
     i = int(np.clip(np.argmin(p), 1, len(p) - 2))
     a, bb, c = p[i - 1:i + 2]
     p_min = bb - (c - a) ** 2 / (8 * (a - 2 * bb + c))  # the parabola's vertex value
     assert abs(fold.p - p_min) < 1e-6
     assert abs(fold.p - p.min()) < 1e-6
+
+
+def _arc_scan(branch, special, n):
+    """n points corrected along the chord of the branch interval that brackets `special`
+    (each a converged correction, a dict of `Correction`'s fields)."""
+    k = special.index
+    lanes = lane_at(branch, special.zeta)
+    z0, z1 = branch.zeta[k], branch.zeta[k + 1]
+    t = (z1 - z0) / np.linalg.norm(z1 - z0)
+    out = [lanes.on_arc(z0, t, s) for s in np.linspace(0.0, t @ (z1 - z0), n)]
+    assert all(r["converged"] for r in out)
+    return out
 
 
 def test_stops_at_to_exactly_and_saves(fmch, gait, tmp_path):
@@ -223,15 +226,10 @@ def test_ns_point_agrees_with_a_brute_force_scan(ham_branch):
     interpolated on 201 points corrected along its bracketing arc."""
     b = ham_branch
     ns = next(s for s in b.special if s.kind == "neimark_sacker")
-    k = ns.index
-    lanes = lane_at(b, ns.zeta)
-    z0, z1 = b.zeta[k], b.zeta[k + 1]
-    t = (z1 - z0) / np.linalg.norm(z1 - z0)
     p, mod = [], []
-    for s in np.linspace(0.0, t @ (z1 - z0), 201):
-        r = lanes.correct((z0 + s * t)[None], t[None], np.array([t @ z0 + s]))
-        lam = np.linalg.eigvals(r["A"][0])
-        p.append(r["zeta"][0, 5] * b.settings["scale"])
+    for r in _arc_scan(b, ns, 201):
+        lam = np.linalg.eigvals(r["A"])
+        p.append(r["zeta"][5] * b.settings["scale"])
         mod.append(np.abs(lam[np.abs(lam.imag) > 1e-3]).max())
     p, mod = np.array(p), np.array(mod) - 1
     j = np.flatnonzero(np.sign(mod[:-1]) != np.sign(mod[1:]))[0]

@@ -242,11 +242,11 @@ def correct(system: System, zeta0, n, c, tol, accept, max_iter) -> Correction:
             "done": jnp.asarray(False), "k": jnp.asarray(0)}
     s = jax.lax.while_loop(cond, iterate, init)
     ev = s["ev"]
-    return Correction(s["zeta"], s["res"], ev.Fzeta, ev.A, tests(ev.Fzeta, ev.A, n, system.neutral),
-                      ev.cause,
-                      ev.speed, ev.step_time, s["k"],
-                      (s["res"] < accept) & (ev.cause == 0) & jnp.all(jnp.isfinite(ev.A)) &
-                      jnp.all(jnp.isfinite(ev.Fzeta)))
+    converged = (s["res"] < accept) & (ev.cause == 0) & jnp.all(jnp.isfinite(ev.A)) & \
+        jnp.all(jnp.isfinite(ev.Fzeta))
+    return Correction(s["zeta"], s["res"], ev.Fzeta, ev.A,
+                      tests(ev.Fzeta, ev.A, n, system.neutral), ev.cause, ev.speed,
+                      ev.step_time, s["k"], converged)
 
 
 correct_batch = eqx.filter_jit(
@@ -286,6 +286,27 @@ class Lanes:
         self.systems[i] = dataclasses.replace(self.systems[i], w=jnp.asarray(w))
         self.stacked = eqx.tree_at(lambda s: s.w, self.stacked, self.stacked.w.at[i].set(w))
 
+    def at(self, zeta):
+        """Lane 0's evaluation at zeta: Float[6], no Newton step (a dict of `Correction`'s
+        fields)."""
+        z = np.asarray(zeta, float)[None]
+        return self._first(self.correct(z, np.eye(6)[5][None], z[:, 5], np.ones(1, int)))
+
+    def on_arc(self, z, t, sigma):
+        """Lane 0's correction at arclength sigma along the unit direction t from z (both
+        Float[6]): Newton with the constraint t . zeta = t . z + sigma."""
+        return self._first(self.correct((z + sigma * t)[None], t[None],
+                                        np.array([t @ z + sigma])))
+
+    def unfold_at(self, zeta):
+        """Lane 0's unfolding direction (a neutral model's) from the multipliers at zeta."""
+        if self.systems[0].neutral:
+            self.set_w(0, left_null(self.at(zeta)["A"]))
+
+    @staticmethod
+    def _first(r):
+        return {k: v[0] for k, v in r.items()}
+
     def correct(self, start, n, c, iters=None, systems=None):
         """`correct_batch` of numpy starts Float[B 6], constraints n: Float[B 6], c:
         Float[B] and evaluation budgets iters: Int[B] (default max_iter; 0: a masked lane)
@@ -300,12 +321,10 @@ class Lanes:
 
 def left_null(A):
     """The unit left eigenvector of A: Float[5 5] for its multiplier nearest 1 (the neutral
-    speed mode's), Float[5]. For a map with a first integral E (FMCH's and VirtualPivot's
-    steps conserve the mechanical energy: the feet do not move and the legs are massless) it
-    is grad E, and with w along grad E an unfolded solution has beta = 0 exactly
-    (E(P^k(S)) = E(S) = E(S - beta w)); the nearest multiplier, not the null space of
-    A - I, so that a second multiplier near 1 (a period-2 branch near its period doubling,
-    A^2) does not pick another vector."""
+    speed mode's), Float[5]: w along it keeps the unfolded system regular (w outside the
+    range of A - I). The nearest multiplier, not the null space of A - I, so that a second
+    multiplier near 1 (a period-2 branch near its period doubling, A^2) does not pick
+    another vector."""
     lam, V = np.linalg.eig(np.asarray(A).T)
     v = np.real(V[:, np.argmin(np.abs(lam - 1))])
     return v / np.linalg.norm(v)

@@ -28,7 +28,6 @@ from btslip_jax.analysis.augmented import (
     Lanes,
     System,
     evaluate,
-    left_null,
     tangent,
     tests,
 )
@@ -45,13 +44,16 @@ def multipliers(A):
     return lam[np.argsort(-np.abs(lam), kind="stable")]
 
 
-def stable(mult, neutral):
-    """Every multiplier inside the unit circle, but the neutral one (the closest to 1) of a
-    model whose gaits form a family by speed."""
+def _others(mult, neutral):
+    """The multipliers but the neutral one (the closest to 1) of a model whose gaits form a
+    family by speed."""
     m = np.asarray(mult)
-    if neutral:
-        m = np.delete(m, np.argmin(np.abs(m - 1)))
-    return bool(np.all(np.abs(m) < 1))
+    return np.delete(m, np.argmin(np.abs(m - 1))) if neutral else m
+
+
+def stable(mult, neutral):
+    """Every multiplier inside the unit circle, the neutral one excepted."""
+    return bool(np.all(np.abs(_others(mult, neutral)) < 1))
 
 
 def active_tests(system: System):
@@ -64,9 +66,7 @@ def active_tests(system: System):
 def classify(test, mult, neutral):
     """The kind of a located point of test `test`, or None where its multipliers do not
     confirm it."""
-    m = np.asarray(mult)
-    if neutral:
-        m = np.delete(m, np.argmin(np.abs(m - 1)))
+    m = _others(mult, neutral)
     kind = TESTS[test]
     if kind == "fold":
         return kind
@@ -181,10 +181,7 @@ def lane_at(branch, zeta, **changes) -> Lanes:
                     jnp.asarray(np.r_[np.ones(5), st["scale"]]), branch.param, st["free_gain"],
                     st["neutral"], st["period"])
     lanes = Lanes([system], st)
-    if system.neutral:
-        z = np.asarray(zeta, float)[None]
-        A = lanes.correct(z, np.eye(6)[5][None], z[:, 5], np.ones(1, int))["A"][0]
-        lanes.set_w(0, left_null(A))
+    lanes.unfold_at(zeta)
     return lanes
 
 
@@ -234,11 +231,10 @@ def relocate(branch, special: SpecialPoint, sigma_tol=1e-6, **changes) -> Specia
     lanes = lane_at(branch, special.zeta, **changes)
     test = TESTS.index(special.kind)
     t = _direction(branch, special)
-    z0 = np.asarray(special.zeta)
-    r = lanes.correct(z0[None], t[None], np.array([t @ z0]))
-    if not r["converged"][0]:
+    r = lanes.on_arc(np.asarray(special.zeta), t, 0.0)
+    if not r["converged"]:
         raise RuntimeError(f"relocate: no gait near the special point for {changes}")
-    z1, t1 = r["zeta"][0], tangent(r["Fzeta"][0], t)
+    z1, t1 = r["zeta"], tangent(r["Fzeta"], t)
     width = 1e-4
     for _ in range(8):
         fa, fb = (_test_at(lanes, z1, t1, s, test) for s in (-width, width))
@@ -263,5 +259,5 @@ def _direction(branch, special):
 
 def _test_at(lanes, z, t, sigma, test):
     """The test function `test` at arclength sigma along t from z (None: no gait there)."""
-    r = lanes.correct((z + sigma * t)[None], t[None], np.array([t @ z + sigma]))
-    return float(r["tests"][0, test]) if r["converged"][0] else None
+    r = lanes.on_arc(z, t, sigma)
+    return float(r["tests"][test]) if r["converged"] else None

@@ -374,15 +374,12 @@ def switch_branch(branch: Branch, special, to, *, eps=1e-3, progress=None, **set
     st["eps"] = float(eps)
     model = branch.model if branch.param == "speed" else \
         replace(branch.model, **{branch.param: special.p})
-    s1, zeta0, to = _lane(model, special, branch.param, to,
-                              branch.settings["free_gain"], 1)
-    one, e_p = np.ones(1, int), np.eye(6)[5][None]
+    s1, zeta0, to = _lane(model, special, branch.param, to, branch.settings["free_gain"], 1)
     lanes = Lanes([s1], st)
-    if s1.neutral:  # the neutral mode's left vector, of the period-1 map (A^2 has two at 1)
-        lanes.set_w(0, left_null(lanes.correct(zeta0[None], e_p, zeta0[None, 5], one)["A"][0]))
-    t1 = _null(lanes.correct(zeta0[None], e_p, zeta0[None, 5], one)["Fzeta"][0])[0]
+    lanes.unfold_at(zeta0)  # the period-1 map's neutral vector (A^2 has two multipliers at 1)
+    t1 = _null(lanes.at(zeta0)["Fzeta"])[0]
     lanes = Lanes([dataclasses.replace(lanes.systems[0], period=2)], st)
-    Vt = np.linalg.svd(lanes.correct(zeta0[None], e_p, zeta0[None, 5], one)["Fzeta"][0])[2]
+    Vt = np.linalg.svd(lanes.at(zeta0)["Fzeta"])[2]
     a = Vt[-2:] @ t1  # the two-step map's null space holds t1 and the new direction
     t2 = Vt[-2:].T @ np.array([-a[1], a[0]])
     return _run(lanes, zeta0[None], [to], direction=(t2 / np.linalg.norm(t2))[None],
