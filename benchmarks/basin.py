@@ -1,15 +1,26 @@
-"""Basin benchmark: the batched engine against a lean scipy walker, on the same cells.
+"""Basin benchmark: the batched engine against a lean scipy walker and a compiled loop.
 
+    pip install -e ".[bench]"      # scipy and numba: the baselines, not needs of the package
     python benchmarks/basin.py [--models fmch nmf] [--grid anchor] [--rtol 1e-6]
-                               [--scipy-cells 60] [--devices 1 2] [--out benchmarks/results]
+                               [--scipy-cells 60] [--devices 1 2] [--note TEXT]
+                               [--out benchmarks/results]
 
 For each model and device count, one process (started with that many JAX CPU devices) runs
 the basin sweep twice (the first call compiles; the second, warm call is the figure) and then
 the lean scipy walker (`benchmarks/scipy_walker.py`, one process, RK45 for FMCH, LSODA for nmF)
 on a random subset of the same cells, and checks that both walk the same number of steps with
 the same failure cause on every one of them. The parent also runs the scipy walker on all
-cores (a multiprocessing pool). Rates count walking steps (completed steps only) per second of
-wall time. Prints a table and saves benchmarks/results/basin_<grid>_<host>.json.
+cores (a multiprocessing pool) and, for FMCH, the compiled DOPRI5 loop of ../shared/bench
+(`numba_walker.walk_batch`, imported by path: a comparison tool, not part of the package) on
+every cell, warm, on as many threads as each device count; without ../shared/bench (a clone of
+the repository alone) or numba, that part is skipped. Rates count walking steps (completed
+steps only) per second of wall time.
+
+Prints the rates, then the ratios like for like (the engine on d devices against a baseline
+on d threads or processes, each baseline's own rate beside its ratio): engine / compiled loop,
+engine / scipy, and nmF / FMCH cost per walking step (time per walking step, and solver trial
+steps per walking step from `Cells.trials`). Saves benchmarks/results/basin_<grid>_<host>.json
+(--note: free text saved with it, e.g. that the machine was shared).
 
 Grids: anchor (phi 60:2:120 deg x phid -200:10:150 deg/s, 1116 cells: the workload of
 ../shared/bench), paper (61 x 62), coarse (16 x 21), fine (601 x 611).
@@ -31,9 +42,11 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
+BENCH = ROOT.parent / "shared" / "bench"  # the compiled comparison loop (numba_walker.py)
 
 DEG = math.pi / 180
 SCIPY_METHOD = {"fmch": "RK45", "nmf": "LSODA"}
+STEPS = 50
 
 
 def grid(name):
@@ -51,11 +64,24 @@ def build(name, **kw):
     return {"fmch": bj.fmch, "nmf": bj.nmf}[name](**kw)
 
 
+def starts(model, S_star, phi, phid):
+    """Section states Float[n_phi * n_phid, 5] of the grid's cells, in `basin`'s order: the
+    gait's S* (SI units, rad) with the trunk rotated about the hip (`rotate_trunk`)."""
+    import jax
+    import jax.numpy as jnp
+
+    from btslip_jax.analysis.perturb import rotate_trunk
+
+    P, PD = np.meshgrid(phi, phid, indexing="ij")
+    return np.asarray(jax.vmap(lambda a, b: rotate_trunk(model, jnp.asarray(S_star), a, b))(
+        P.ravel(), PD.ravel()))
+
+
 def _scipy_one(args):
     import scipy_walker
 
     S, ctrl, rtol, atol = args
-    return scipy_walker.walk(S, 50, ctrl, rtol=rtol, atol=atol, method=SCIPY_METHOD[ctrl])
+    return scipy_walker.walk(S, STEPS, ctrl, rtol=rtol, atol=atol, method=SCIPY_METHOD[ctrl])
 
 
 def scipy_rate(S0, ctrl, rtol, atol, processes=1):
@@ -69,6 +95,32 @@ def scipy_rate(S0, ctrl, rtol, atol, processes=1):
             res = pool.map(_scipy_one, jobs, chunksize=1)
     dt = time.perf_counter() - t0
     return sum(n for n, _ in res) / dt, res
+
+
+def compiled_loop(S0, rtol, atol, threads):
+    """The numba DOPRI5 loop of ../shared/bench (FMCH) on every row of S0, warm: {"threads":
+    {n: walking steps/s on n threads}, "walking_steps", "cell_steps": steps per cell}; None
+    (and a line saying why) without ../shared/bench or numba."""
+    if not (BENCH / "numba_walker.py").is_file():
+        print(f"compiled loop skipped: {BENCH} not found (it is not part of the repository)")
+        return None
+    try:
+        import numba
+    except ImportError:
+        print('compiled loop skipped: numba is not installed (pip install -e ".[bench]")')
+        return None
+    sys.path.insert(0, str(BENCH))
+    import numba_walker
+
+    numba_walker.walk_batch(S0[:4], STEPS, rtol, atol)  # compiles (or loads numba's cache)
+    rates = {}
+    for n in threads:
+        numba.set_num_threads(n)
+        t0 = time.perf_counter()
+        steps = numba_walker.walk_batch(S0, STEPS, rtol, atol)[0]
+        rates[n] = int(steps.sum()) / (time.perf_counter() - t0)
+    return {"source": str(BENCH / "numba_walker.py"), "cells": len(S0), "threads": rates,
+            "walking_steps": int(steps.sum()), "cell_steps": steps.tolist()}
 
 
 def child(args):
@@ -91,16 +143,13 @@ def child(args):
     runs = []
     for _ in range(2):
         t0 = time.perf_counter()
-        b = basin(model, phi, phid, 50, gait=Gait, progress=False)
+        b = basin(model, phi, phid, STEPS, gait=Gait, progress=False)
         runs.append(time.perf_counter() - t0)
     steps = int(b.steps.sum())
     eng = b.meta["sweep"][0]["engine"]
     pick = np.asarray(json.loads(args.pick))
-    P, PD = np.meshgrid(phi, phid, indexing="ij")
-    from btslip_jax.analysis.perturb import rotate_trunk
-
-    S0 = np.array([np.asarray(rotate_trunk(model, Gait.S, P.flat[i], PD.flat[i])) for i in pick])
-    rate, res = scipy_rate(S0, args.model, args.rtol, args.rtol / 100)
+    rate, res = scipy_rate(starts(model, Gait.S, phi, phid)[pick], args.model, args.rtol,
+                           args.rtol / 100)
     agree = [(int(b.steps.flat[i]), int(b.cause.flat[i])) == r for i, r in zip(pick, res,
                                                                                  strict=True)]
     out = {
@@ -118,11 +167,102 @@ def child(args):
                             "disagree": [(int(i), r, (int(b.steps.flat[i]), int(b.cause.flat[i])))
                                          for i, r, a in zip(pick, res, agree, strict=True)
                                          if not a]},
-        "ratio_vs_scipy_1_process": steps / runs[1] / rate,
+        "cell_steps": b.steps.ravel().tolist(),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "versions": versions(), "backend": jax.default_backend(),
     }
     print(json.dumps(out))
+
+
+def run_child(args, model, devices, gait, pick):
+    """The child's result dict for one model on `devices` JAX CPU devices."""
+    cmd = [sys.executable, __file__, "--child", "--model", model, "--grid", args.grid,
+           "--rtol", str(args.rtol), "--devices", str(devices), "--gait", gait,
+           "--pick", json.dumps(pick.tolist())]
+    print(f"[{model}, {devices} device(s)] running ...", file=sys.stderr, flush=True)
+    r = subprocess.run(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"}, capture_output=True,
+                       text=True, check=False)
+    if r.returncode != 0:
+        sys.exit(f"child failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def compare_loop(runs, loop):
+    """Cells on which the engine (FMCH, each device count) walks as many steps as the
+    compiled loop, added to the loop's dict (its touchdown convention differs slightly:
+    falling cells can differ by a step, ../shared/bench/README.md)."""
+    ref = np.asarray(loop.pop("cell_steps"))
+    loop["same_steps_as_engine"] = {r["devices"]: int((np.asarray(r["cell_steps"]) == ref).sum())
+                                    for r in runs if r["model"] == "fmch"}
+
+
+def ratio(what, devices, engine, figure, baseline, base_figure, unit="walking steps/s",
+          value=None):
+    """One ratio row: the engine's figure and the baseline's (in `unit`), and their ratio
+    (figure / base_figure unless `value` is given)."""
+    return {"ratio": what, "cores": devices, "engine": engine, "figure": figure,
+            "baseline": baseline, "baseline_figure": base_figure, "unit": unit,
+            "value": figure / base_figure if value is None else value}
+
+
+def ratios(runs, pools, loop, cores):
+    """Like-for-like ratios (engine on d devices against a baseline on d threads/processes):
+    engine / compiled loop, engine / scipy, nmF / FMCH per walking step (time and trials)."""
+    by = {(r["model"], r["devices"]): r for r in runs}
+    rows = []
+    for (m, d), r in by.items():
+        rate = r["walking_steps_per_s"]
+        if m == "fmch" and loop and d in loop["threads"]:
+            rows.append(ratio("engine / compiled loop", d, f"fmch, {d} device(s)", rate,
+                              f"numba DOPRI5, {d} thread(s)", loop["threads"][d]))
+        scipy = {1: r["scipy_1_process"]["walking_steps_per_s"], cores: pools[m]}.get(d)
+        if scipy:
+            rows.append(ratio("engine / scipy", d, f"{m}, {d} device(s)", rate,
+                              f"scipy {SCIPY_METHOD[m]}, {d} process(es)", scipy))
+    for d in sorted(d for m, d in by if m == "nmf" and ("fmch", d) in by):
+        f, n = by["fmch", d], by["nmf", d]
+        rows.append(ratio("time per walking step nmF / FMCH", d, f"nmf, {d} device(s)",
+                          n["walking_steps_per_s"], f"fmch, {d} device(s)",
+                          f["walking_steps_per_s"],
+                          value=f["walking_steps_per_s"] / n["walking_steps_per_s"]))
+        rows.append(ratio("trial steps per walking step nmF / FMCH", d, f"nmf, {d} device(s)",
+                          n["solver_steps_per_walking_step"], f"fmch, {d} device(s)",
+                          f["solver_steps_per_walking_step"], unit="trial steps/walking step"))
+    return rows
+
+
+def print_rates(args, runs, loop, cores):
+    """The table of rates (walking steps/s, warm) and the compiled loop's line."""
+    print(f"\n{args.grid} grid, rtol {args.rtol:g}, atol {args.rtol / 100:g}, {STEPS} steps, "
+          f"{platform.processor() or platform.machine()} x {cores} cores"
+          + (f" ({args.note})" if args.note else ""))
+    head = ("model", "devices", "cells", "engine steps/s", "warm s", "compile s",
+            "trials/walking step", "scipy 1 proc", f"scipy {cores} procs", "scipy agree")
+    print(" | ".join(head))
+    for r in runs:
+        s1 = r["scipy_1_process"]
+        print(" | ".join(str(x) for x in (
+            r["model"], r["devices"], r["cells"], f"{r['walking_steps_per_s']:,.0f}",
+            f"{r['warm_s']:.2f}", f"{r['compile_s']:.1f}",
+            f"{r['solver_steps_per_walking_step']:.1f}", f"{s1['walking_steps_per_s']:,.0f}",
+            f"{r['scipy_all_cores']['walking_steps_per_s']:,.0f}",
+            f"{s1['agree']}/{s1['cells']}")))
+    if loop:
+        rates = ", ".join(f"{n} thread(s) {v:,.0f} steps/s" for n, v in loop["threads"].items())
+        same = ", ".join(f"{k} device(s) {v}/{loop['cells']}"
+                         for k, v in loop["same_steps_as_engine"].items())
+        print(f"compiled loop (numba DOPRI5, FMCH, {loop['cells']} cells, "
+              f"{loop['walking_steps']} walking steps): {rates}; same steps per cell as the "
+              f"engine on {same}")
+
+
+def print_ratios(rows):
+    """The ratio table, each baseline's own figure beside its ratio."""
+    print("\nratio | cores | engine | figure | baseline | baseline's figure | unit | ratio")
+    for r in rows:
+        print(" | ".join(str(x) for x in (
+            r["ratio"], r["cores"], r["engine"], f"{r['figure']:,.1f}", r["baseline"],
+            f"{r['baseline_figure']:,.1f}", r["unit"], f"{r['value']:.2f}x")))
 
 
 def main():
@@ -132,6 +272,7 @@ def main():
     ap.add_argument("--rtol", type=float, default=1e-6)
     ap.add_argument("--scipy-cells", type=int, default=60)
     ap.add_argument("--devices", type=int, nargs="+", default=None)
+    ap.add_argument("--note", default="", help="free text saved with the results")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--model", help=argparse.SUPPRESS)
@@ -143,54 +284,42 @@ def main():
 
     cores = len(os.sched_getaffinity(0))
     devices = args.devices or sorted({1, cores})
-    import btslip_jax as bj  # noqa: F401  (the parent computes the gaits only)
+    from btslip_jax import cache  # the parent computes the gaits and start states only
     from btslip_jax.analysis.gait import find_gait
-    from btslip_jax.analysis.perturb import rotate_trunk
 
     phi, phid = grid(args.grid)
     n = len(phi) * len(phid)
     rng = np.random.default_rng(0)
     pick = np.sort(rng.choice(n, size=min(args.scipy_cells, n), replace=False))
-    results = []
+    runs, pools, loop, load = [], {}, None, {"start": os.getloadavg()}
     for m in args.models:
         g = find_gait(build(m))
         gait = json.dumps({"S": np.asarray(g.S).tolist(), "speed": g.speed})
         model = build(m, rtol=args.rtol, atol=args.rtol / 100)
-        P, PD = np.meshgrid(phi, phid, indexing="ij")
-        S0 = np.array([np.asarray(rotate_trunk(model, g.S, P.flat[i], PD.flat[i]))
-                       for i in pick])
-        pool_rate, _ = scipy_rate(S0, m, args.rtol, args.rtol / 100, processes=cores)
+        S0 = starts(model, g.S, phi, phid)
+        pools[m], _ = scipy_rate(S0[pick], m, args.rtol, args.rtol / 100, processes=cores)
+        if m == "fmch":
+            loop = compiled_loop(S0, args.rtol, args.rtol / 100, devices)
         for d in devices:
-            env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-            cmd = [sys.executable, __file__, "--child", "--model", m, "--grid", args.grid,
-                   "--rtol", str(args.rtol), "--devices", str(d), "--gait", gait,
-                   "--pick", json.dumps(pick.tolist())]
-            print(f"[{m}, {d} device(s)] running ...", file=sys.stderr, flush=True)
-            r = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-            if r.returncode != 0:
-                sys.exit(f"child failed:\n{r.stderr[-3000:]}")
-            res = json.loads(r.stdout.strip().splitlines()[-1])
-            res["scipy_all_cores"] = {"processes": cores, "walking_steps_per_s": pool_rate}
-            res["ratio_vs_scipy_all_cores"] = res["walking_steps_per_s"] / pool_rate
-            results.append(res)
-
-    print(f"\n{args.grid} grid, rtol {args.rtol:g}, atol {args.rtol / 100:g}, 50 steps, "
-          f"{platform.processor() or platform.machine()} x {cores} cores")
-    head = ("model", "devices", "cells", "JAX steps/s", "warm s", "compile s",
-            "scipy 1 proc", "ratio", f"scipy {cores} procs", "ratio", "agree")
-    print(" | ".join(head))
-    for r in results:
-        s1 = r["scipy_1_process"]
-        print(" | ".join(str(x) for x in (
-            r["model"], r["devices"], r["cells"], f"{r['walking_steps_per_s']:,.0f}",
-            f"{r['warm_s']:.2f}", f"{r['compile_s']:.1f}", f"{s1['walking_steps_per_s']:,.0f}",
-            f"{r['ratio_vs_scipy_1_process']:.0f}x",
-            f"{r['scipy_all_cores']['walking_steps_per_s']:,.0f}",
-            f"{r['ratio_vs_scipy_all_cores']:.0f}x", f"{s1['agree']}/{s1['cells']}")))
+            res = run_child(args, m, d, gait, pick)
+            res["scipy_all_cores"] = {"processes": cores, "walking_steps_per_s": pools[m]}
+            runs.append(res)
+    load["end"] = os.getloadavg()
+    if loop:
+        compare_loop(runs, loop)
+    for r in runs:
+        del r["cell_steps"]
+    rows = ratios(runs, pools, loop, cores)
+    print_rates(args, runs, loop, cores)
+    print_ratios(rows)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"basin_{args.grid}_{platform.node() or 'host'}.json"
-    path.write_text(json.dumps(results, indent=1))
+    path.write_text(json.dumps({
+        "note": args.note, "cores": cores, "load_average_1_5_15_min": load, "grid": args.grid,
+        "rtol": args.rtol,
+        "package": {"path": str(cache.PACKAGE), "code_sha256": cache.code_hash()},
+        "runs": runs, "compiled_loop": loop, "ratios": rows}, indent=1))
     print(f"saved {path}")
 
 
