@@ -1,6 +1,7 @@
 """Named constants shared by every layer: units, stability readings, failure causes and the
 basin grids (docs/conventions.md)."""
 
+import enum
 import math
 
 import numpy as np
@@ -11,11 +12,29 @@ DEG = math.pi / 180.0
 RULES = ("settled", "final", "every", "survive")
 """The readings of the paper's stability rule (`simulation.walk.is_stable`)."""
 
-CAUSES = ("none", "low_com", "trunk", "flight", "timeout", "solver", "no_midstance")
-"""Failure causes by code: 0 none; 1 CoM below L0/2; 2 trunk angle outside (0.1, pi - 0.1);
-3 the only stance leg unloads in single support; 4 a phase did not reach its event in time;
-5 the solver failed; 6 the trailing leg takes off only after the hip has passed the leading
-foot, so the step has no single-support mid-stance (the section does not exist)."""
+
+class Cause(enum.IntEnum):
+    """Why a walk ended, by code (a walk that did not fail has `none`). Every path reports
+    these names; the integer codes are what arrays of causes hold."""
+
+    none = 0
+    low_com = 1  # the CoM fell below L0 / 2
+    trunk = 2  # the trunk angle left (0.1, pi - 0.1) rad
+    flight = 3  # the only stance leg unloaded in single support
+    timeout = 4  # a phase did not reach its event within the model's max_phase_time
+    solver = 5  # the solver failed (non-finite error, or max_steps in a phase)
+    no_midstance = 6  # the trailing leg took off only after the hip had passed the leading
+    # foot: the step has no single-support mid-stance (the section does not exist)
+
+
+CAUSES = tuple(c.name for c in Cause)
+"""The causes' names by code (`Cause`)."""
+
+
+def check_rule(rule):
+    """ValueError unless rule is one of RULES (the one check of every path)."""
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
 
 
 def paper_grid():

@@ -14,7 +14,7 @@ from margins import with_margin
 import btslip_jax as bj
 from btslip_jax.analysis.basin import GRIDS, paper_grid
 from btslip_jax.analysis.perturb import rotate_trunk
-from btslip_jax.simulation.dynamics import CAUSES
+from btslip_jax.constants import CAUSES
 from btslip_jax.simulation.engine import walk_cells
 from btslip_jax.simulation.walk import RULES, is_stable, walk_jit
 
@@ -142,7 +142,8 @@ def test_start_past_a_failure_fails_at_once():
     this start (one of 3000 random nmF starts, experiments/solver_causes.py) the leg shortens
     before touchdown, and the walk went on to fall a step later (290 of the 3000 differed)."""
     from btslip_jax.mechanics.legs import leg
-    from btslip_jax.simulation.dynamics import margins, section_to_state
+    from btslip_jax.simulation.dynamics import section_to_state
+    from btslip_jax.simulation.phases import margins
 
     model = bj.nmf(rtol=1e-6, atol=1e-8)
     S0 = np.array([1.0660818231820137, 1.104191476822916, 0.019609824246976458,
@@ -167,28 +168,21 @@ def _solver_experiment():
     return mod
 
 
-@pytest.fixture(scope="module")
-def nmf_kinds(nmf_gait):
-    """nmF and adaptive nmF (LQR, Q = I, R = I, at the nmF gait) at rtol 1e-6 / atol 1e-8."""
-    nmf = bj.nmf()
-    adaptive = bj.with_lqr(nmf, nmf_gait)[0]
-    return {name: bj.replace(m, rtol=1e-6, atol=1e-8)
-            for name, m in (("nmf", nmf), ("adaptive", adaptive))}
-
-
-def test_no_solver_failures_nmf_and_adaptive(nmf_kinds, nmf_gait):
-    """The fast variant of experiments/solver_causes.py (the full one: the slow test below):
-    nmF and adaptive nmF on the coarse grid and 300 random starts (engine) and 16 random
-    starts (diffrax walk, vmapped): every failure has a physical cause."""
+def test_no_solver_failures_adaptive(nmf_gait):
+    """The fast variant of experiments/solver_causes.py (the full one, nmF and adaptive nmF:
+    the slow test below; nmF's engine against walk: test_engine_equals_walks_nmf and
+    tests/test_nmf_solver.py): adaptive nmF (LQR, Q = I, R = I, at the nmF gait, rtol 1e-6 /
+    atol 1e-8) on the coarse grid and 100 random starts (engine) and 8 random starts (diffrax
+    walk, vmapped): every failure has a physical cause."""
     exp = _solver_experiment()
-    for name, model in nmf_kinds.items():
-        grid = grid_starts(model, nmf_gait.S, GRIDS["coarse"]())
-        rand = random_starts(300, seed=4, S_star=nmf_gait.S)
-        cause = exp.by_engine(model, np.concatenate([grid, rand]), nmf_gait.speed)[1]
-        assert set(cause.tolist()) <= PHYSICAL | {0}, (name, np.bincount(cause))
-        assert 0 < (cause == 0).sum() < len(cause), name  # both outcomes
-        cause = exp.by_walk(model, rand[:16], nmf_gait.speed)[1]
-        assert set(cause.tolist()) <= PHYSICAL | {0}, (name, np.bincount(cause))
+    model = bj.replace(bj.with_lqr(bj.nmf(), nmf_gait)[0], rtol=1e-6, atol=1e-8)
+    grid = grid_starts(model, nmf_gait.S, GRIDS["coarse"]())
+    rand = random_starts(100, seed=4, S_star=nmf_gait.S)
+    cause = exp.by_engine(model, np.concatenate([grid, rand]), nmf_gait.speed)[1]
+    assert set(cause.tolist()) <= PHYSICAL | {0}, np.bincount(cause)
+    assert 0 < (cause == 0).sum() < len(cause)  # both outcomes
+    cause = exp.by_walk(model, rand[:8], nmf_gait.speed)[1]
+    assert set(cause.tolist()) <= PHYSICAL | {0}, np.bincount(cause)
 
 
 @pytest.mark.slow

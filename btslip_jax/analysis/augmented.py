@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from btslip_jax.constants import Cause
 from btslip_jax.mechanics.model import replace
 from btslip_jax.simulation.step import step_map
 
@@ -128,7 +129,7 @@ class System(eqx.Module):
         def one(c, _):
             S, cause, L, T = c
             S1, info = step_map(model, S, U)
-            return (S1, jnp.where(cause != 0, cause, info.cause), L + info.step_length,
+            return (S1, jnp.where(cause != Cause.none, cause, info.cause), L + info.step_length,
                     T + info.step_time), None
 
         zero = jnp.zeros_like(S[0])
@@ -228,7 +229,7 @@ def correct(system: System, zeta0, n, c, tol, accept, max_iter) -> Correction:
         ev = evaluate(system, zeta)
         res = jnp.max(jnp.abs(ev.F))
         stalled = (res < accept) & (res > 0.5 * s["res"])
-        done = (res < tol) | stalled | (ev.cause != 0) | ~jnp.isfinite(res)
+        done = (res < tol) | stalled | (ev.cause != Cause.none) | ~jnp.isfinite(res)
         M = jnp.concatenate([ev.Fzeta, n[None]])
         step = jnp.linalg.solve(M, -jnp.concatenate([ev.F, (n @ zeta - c)[None]]))
         return {"next": zeta + step, "zeta": zeta, "res": res, "ev": ev, "done": done,
@@ -242,7 +243,7 @@ def correct(system: System, zeta0, n, c, tol, accept, max_iter) -> Correction:
             "done": jnp.asarray(False), "k": jnp.asarray(0)}
     s = jax.lax.while_loop(cond, iterate, init)
     ev = s["ev"]
-    converged = (s["res"] < accept) & (ev.cause == 0) & jnp.all(jnp.isfinite(ev.A)) & \
+    converged = (s["res"] < accept) & (ev.cause == Cause.none) & jnp.all(jnp.isfinite(ev.A)) & \
         jnp.all(jnp.isfinite(ev.Fzeta))
     return Correction(s["zeta"], s["res"], ev.Fzeta, ev.A,
                       tests(ev.Fzeta, ev.A, n, system.neutral), ev.cause, ev.speed,

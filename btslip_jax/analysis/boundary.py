@@ -25,10 +25,9 @@ from btslip_jax.analysis.stability import (
     Box,
     check_box,
     check_count,
-    check_rule,
     start_states,
 )
-from btslip_jax.constants import DEG
+from btslip_jax.constants import DEG, check_rule
 
 
 class RefinedBasin(NamedTuple):

@@ -24,7 +24,7 @@ from btslip_jax.analysis.augmented import Lanes, System, left_null, tangent
 from btslip_jax.analysis.bifurcation import active_tests, locate, multipliers, stable
 from btslip_jax.analysis.branch import Branch
 from btslip_jax.analysis.fixed_point import tolerances
-from btslip_jax.constants import CAUSES
+from btslip_jax.constants import CAUSES, Cause
 from btslip_jax.mechanics.model import Model, parameters, replace
 from btslip_jax.simulation.progress import emit
 
@@ -130,7 +130,7 @@ def _begin(lanes, zeta0, to, strict, direction=None, unfold=True):
     for i in range(B):
         res = first["residual"][i]
         if strict and not res < start_tol:
-            if first["cause"][i] != 0:
+            if first["cause"][i] != Cause.none:
                 raise ValueError(f"the start is not a gait: its step fails "
                                  f"({CAUSES[int(first['cause'][i])]})")
             raise ValueError(f"the start is not a gait of this model: residual max |P(S) - S| "

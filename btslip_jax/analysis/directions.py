@@ -19,7 +19,7 @@ from btslip_jax.analysis.basin import sweep_states
 from btslip_jax.analysis.bisection import first_failures
 from btslip_jax.analysis.gait import find_gait
 from btslip_jax.analysis.push import SECTION_SCALE
-from btslip_jax.constants import CAUSES, RULES
+from btslip_jax.constants import CAUSES, check_rule
 from btslip_jax.simulation.progress import emit
 
 
@@ -103,8 +103,7 @@ def critical_shock(model, gait=None, directions=None, *, n_directions=64, seed=0
     per round, down to tol. progress: as
     `simulation.sweep` (one event per round). Returns a `CriticalShock`.
     """
-    if rule not in RULES:
-        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    check_rule(rule)
     if not (isinstance(tol, int | float) and tol > 0):  # NaN fails tol > 0
         raise ValueError(f"tol must be a positive number of scaled units, got {tol!r}")
     if not (isinstance(hi, int | float) and math.isfinite(hi) and hi > tol):

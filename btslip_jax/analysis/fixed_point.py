@@ -19,6 +19,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from btslip_jax.constants import Cause
 from btslip_jax.simulation.step import step_map
 
 
@@ -99,7 +100,7 @@ def _newton(model, problem, S, U, tol, accept, max_iter, max_dx):
         res = jnp.max(jnp.abs(r))
         better = res < c["best_res"]
         stalled = (res < accept) & (res > 0.5 * c["res"])
-        done = (res < tol) | stalled | (cause != 0) | ~jnp.isfinite(res)
+        done = (res < tol) | stalled | (cause != Cause.none) | ~jnp.isfinite(res)
         dx = jnp.linalg.lstsq(Jx, -r)[0]
         dx = dx * jnp.minimum(1.0, jnp.min(max_dx / jnp.maximum(jnp.abs(dx), 1e-300)))
         return {"x": jnp.where(done, x, x + dx), "res": res,

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from btslip_jax.analysis.fixed_point import fixed_point, tolerances
-from btslip_jax.constants import CAUSES
+from btslip_jax.constants import CAUSES, Cause
 from btslip_jax.simulation.exported import exported_jit
 from btslip_jax.simulation.walk import walk_jit
 
@@ -94,11 +94,11 @@ def find_gait(model, speed=1.0, *, S0=None, U=None, free_gain=None, tol=None, ma
             w = _two_steps(model, S, U)
             S = w.S[int(w.n_steps)]  # the last section reached
             S = S.at[0].set(speed) if pin else S
-            if int(w.cause) != 0:
+            if int(w.cause) != Cause.none:
                 break
         ahead.result()
     fp = solve(model, S, U, max_iter=jnp.asarray(max_iter))
-    if int(fp.cause) != 0:
+    if int(fp.cause) != Cause.none:
         raise RuntimeError(f"find_gait: the step from S = {np.asarray(fp.S)} fails "
                            f"({CAUSES[int(fp.cause)]})")
     if not float(fp.residual) < tolerances(model, tol)[0]:

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from btslip_jax.analysis.gait import find_gait
-from btslip_jax.constants import DEG
+from btslip_jax.constants import DEG, Cause
 from btslip_jax.simulation.step import CAUSES
 from btslip_jax.simulation.walk import walk_jit
 
@@ -97,7 +97,7 @@ def push(model, gait=None, *, phid=-50 * DEG, stride=4, strides=42, samples=30,
     lo_r, hi_r = rate[steady].min() - band_phid, rate[steady].max() + band_phid
     after = t >= t_push
     out = after & ((phi < lo_p) | (phi > hi_p) | (rate < lo_r) | (rate > hi_r))
-    fell = int(w.cause) != 0
+    fell = int(w.cause) != Cause.none
     S = np.asarray(w.S)[: n_ok + 1]
     recovered = (not fell) and bool(out.any()) and t[out].max() < t[-1] - 2 * gait.step_time
     settle = float(t[out].max() - t_push) if recovered else math.nan

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from btslip_jax.analysis.fixed_point import fixed_point, tolerances
-from btslip_jax.constants import CAUSES
+from btslip_jax.constants import CAUSES, Cause
 from btslip_jax.mechanics.model import parameters, replace
 from btslip_jax.simulation.exported import exported_jit
 from btslip_jax.simulation.step import step_map
@@ -188,7 +188,7 @@ def multiplier_sensitivity(model, gait, names=None, *, accept=None) -> Multiplie
     pin = bool(model.controller.neutral_speed)
     A, dA, dr, residual, cause = _compiled(model, S, jnp.asarray(list(known.values())),
                                            tuple(known), pin)
-    if int(cause) != 0:
+    if int(cause) != Cause.none:
         raise ValueError(f"multiplier_sensitivity: the step from gait.S = {np.asarray(S)} "
                          f"fails at this model ({CAUSES[int(cause)]})")
     accept = tolerances(model)[1] if accept is None else float(accept)

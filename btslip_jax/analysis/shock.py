@@ -18,7 +18,7 @@ import numpy as np
 
 from btslip_jax.analysis.bisection import first_failures
 from btslip_jax.analysis.gait import find_gait
-from btslip_jax.constants import CAUSES, DEG
+from btslip_jax.constants import CAUSES, DEG, Cause
 from btslip_jax.simulation.exported import exported_jit
 from btslip_jax.simulation.walk import walk, walk_jit
 
@@ -94,7 +94,7 @@ def critical_push(model, gait=None, *, sign=-1, stride=4, steps_after=76, tol=0.
     S, clock = jnp.asarray(gait.S, float), None
     if k_push:
         w = walk_jit(model, S, k_push, rule="survive")
-        if int(w.cause) != 0:
+        if int(w.cause) != Cause.none:
             raise RuntimeError(f"critical_push: the unpushed walk fails before the push "
                                f"({CAUSES[int(w.cause)]} at step {int(w.n_steps)})")
         S, clock = w.S[-1], w.clock

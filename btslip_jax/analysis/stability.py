@@ -20,7 +20,7 @@ import numpy as np
 
 from btslip_jax.analysis.basin import model_meta, sweep_states
 from btslip_jax.analysis.perturb import rotate_trunk
-from btslip_jax.constants import RULES
+from btslip_jax.constants import check_rule
 
 SECTION = ("xd", "y", "yd", "phi", "phid")
 """The section state's components (m/s, m, m/s, rad, rad/s), the names of a five-box."""
@@ -100,11 +100,6 @@ def check_box(box, free_names=False) -> Box:
         raise ValueError(f"box must be finite with lo < hi for every coordinate (an empty or "
                          f"inverted box has none), got {given}")
     return Box(names, lo, hi)
-
-
-def check_rule(rule):
-    if rule not in RULES:
-        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
 
 
 def check_count(n, name="n"):

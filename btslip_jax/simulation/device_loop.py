@@ -3,14 +3,17 @@
 on a few slot lanes, finished lanes refilled from the device's queue, the tail moved to a
 narrower loop."""
 
+from collections.abc import Callable
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from btslip_jax.simulation import rk
+from btslip_jax.constants import Cause
+from btslip_jax.simulation import rk, verdict
 from btslip_jax.simulation.dynamics import start_of_step
 from btslip_jax.simulation.lane import (
     Config,
@@ -25,6 +28,8 @@ from btslip_jax.simulation.lane import (
 TAIL_SHRINK = 8
 """Once the queue is empty and at most lanes / TAIL_SHRINK walks are left, they are moved to a
 loop that many times narrower (the last walks would otherwise pay for every idle lane)."""
+
+
 class Cells(NamedTuple):
     """Per-cell results: steps walked, failure cause (`CAUSES`), last section state
     Float[N 5], preflex clock (s) and the stability verdict; and where the work went: solver
@@ -51,12 +56,20 @@ def _slots(mask, k):
     return idx, take
 
 
-def _packer(example):
-    """(pack, unpack) between a pytree of scalars and one float vector: a batch of lanes is
-    one Float[W L] array, so gathering or scattering lanes is one operation, not one per
-    field. Integer and boolean fields round-trip exactly through float64."""
+class Packing(NamedTuple):
+    """Between a pytree of scalars and one float vector: a batch of lanes is one Float[W L]
+    array (a lane per column), so gathering or scattering lanes is one operation, not one
+    per field. Integer and boolean fields round-trip exactly through float64. cell: the row
+    of a Lane's `cell` (the only field the loop reads without unpacking)."""
+
+    pack: Callable
+    unpack: Callable
+    cell: int | None = None
+
+
+def _packing(example, cell=None) -> Packing:
     _, unravel = ravel_pytree(example)
-    return (lambda tree: ravel_pytree(tree)[0]), unravel
+    return Packing(lambda tree: ravel_pytree(tree)[0], unravel, cell)
 
 
 def _lanewise(f, *args, out_axes=1):
@@ -64,115 +77,180 @@ def _lanewise(f, *args, out_axes=1):
     return jax.vmap(f, in_axes=1, out_axes=out_axes)(*args)
 
 
+class Device(NamedTuple):
+    """What one device's loop shares across its iterations (closed over, not carried): the
+    model, Config, method (`rk`), its cells S0: Float[n 5] and clocks Float[n], the
+    stability reading (rule index, window, target speed m/s, tol m/s), a prototype Lane
+    (the fields that a new walk does not set) and the packings of a Lane, a Trial and a
+    Cells entry."""
+
+    model: object
+    cfg: Config
+    method: rk.Method
+    S0: jnp.ndarray
+    clock0: jnp.ndarray
+    reading: tuple
+    proto: Lane
+    lane: Packing
+    trial: Packing
+    out: Packing
+
+
+class LoopState(eqx.Module):
+    """The carry of a device's loop: lanes: Float[W L] packed Lanes (`Packing`); nxt: the
+    next cell of the queue; out: Float[R n] packed Cells of the finished cells; it: loop
+    iterations so far."""
+
+    lanes: jnp.ndarray
+    nxt: jnp.ndarray
+    out: jnp.ndarray
+    it: jnp.ndarray
+
+
+def _cells(dev: Device, lanes):
+    """Int[L]: each lane's cell (-1: idle)."""
+    return lanes[dev.lane.cell]
+
+
+def _idle(dev: Device, lanes, mask):
+    """The lanes with those where mask holds made idle."""
+    return lanes.at[dev.lane.cell].set(jnp.where(mask, -1.0, lanes[dev.lane.cell]))
+
+
+def _result(dev: Device, ln: Lane, it) -> Cells:
+    """The Cells entry of a finished lane (at loop iteration it)."""
+    return Cells(steps=ln.n, cause=ln.cause, S=ln.S, clock=ln.clock,
+                 stable=stability(dev.cfg, ln, *dev.reading), trials=ln.trials,
+                 accepted=ln.accepted, waits=ln.waits, finished=it)
+
+
+def _fresh(dev: Device, cell):
+    """The packed lane that starts walking from `cell` (idle past the queue's end or on a
+    padding row)."""
+    n_cells = dev.S0.shape[0]
+    i = jnp.minimum(cell, n_cells - 1)
+    real = (cell < n_cells) & jnp.all(jnp.isfinite(dev.S0[i]))
+    S = jnp.where(jnp.isfinite(dev.S0[i]), dev.S0[i], dev.S0[0])
+    _, _, target, tol = dev.reading
+    return dev.lane.pack(start_walk(dev.model, dev.method, dev.proto, S, dev.clock0[i],
+                                    jnp.where(real, cell, -1), target, tol))
+
+
+def _finish(dev: Device, lanes, out, it):
+    """Write the results of finished lanes (cause set, or all steps walked); idle them."""
+    def one(v):
+        ln = dev.lane.unpack(v)
+        done = (ln.cell >= 0) & ((ln.cause != Cause.none) | (ln.n >= dev.cfg.steps))
+        return dev.out.pack(_result(dev, ln, it)), done, ln.cell
+
+    res, done, cell = _lanewise(one, lanes, out_axes=(1, 0, 0))
+    out = out.at[:, jnp.where(done, cell, out.shape[1])].set(res, mode="drop")
+    return out, _idle(dev, lanes, done)
+
+
+def _advance(dev: Device, v):
+    """One trial step of a packed lane: accepted, rejected, or an event to locate. Returns
+    the lane, whether it has an event and its packed Trial."""
+    model, method = dev.model, dev.method
+    ln = dev.lane.unpack(v)
+    tr = trial(model, method, ln)
+    active = ln.cell >= 0
+    bad = ~jnp.isfinite(tr.att.err) | (ln.tries >= model.max_steps)
+    event = active & (tr.fired | tr.failed) & ~bad
+    acc = tr.accepted & ~event & active
+    t1 = ln.t + tr.h
+    timeout = acc & (t1 >= (ln.t_phase + model.max_phase_time) * (1 - 1e-12))
+    new = ln._replace(
+        y=_where(acc, tr.att.y1, ln.y),
+        f=_where(acc, tr.att.f1, ln.f) if method.fsal else ln.f,
+        t=jnp.where(acc, t1, ln.t), g=jnp.where(acc, tr.g1, ln.g),
+        m=jnp.where(acc, tr.m1, ln.m), h=jnp.where(event, ln.h, tr.h * tr.factor),
+        tries=ln.tries + 1,
+        cause=jnp.where(active & bad, Cause.solver,
+                        jnp.where(timeout, Cause.timeout, ln.cause)),
+        trials=ln.trials + active, accepted=ln.accepted + acc, waits=ln.waits + event)
+    return dev.lane.pack(new), event, dev.trial.pack(tr)
+
+
+def _locate(dev: Device, v, w):
+    """The event of a slotted lane, in the trial step that crossed it."""
+    _, _, target, tol = dev.reading
+    return dev.lane.pack(at_event(dev.model, dev.method, dev.cfg, dev.lane.unpack(v),
+                                  dev.trial.unpack(w), target, tol))
+
+
+def _refill(dev: Device, s: LoopState, R) -> LoopState:
+    """Start the next cells of the queue on up to R idle lanes."""
+    L = s.lanes.shape[1]
+    n_cells = dev.S0.shape[0]
+    ridx, take = _slots(_cells(dev, s.lanes) < 0, R)
+    valid = (jnp.arange(R) < jnp.sum(take)) & (s.nxt + jnp.arange(R) < n_cells)
+    lanes = s.lanes.at[:, jnp.where(valid, ridx, L)].set(
+        jax.vmap(lambda c: _fresh(dev, c), out_axes=1)(s.nxt + jnp.arange(R)), mode="drop")
+    out, lanes = _finish(dev, lanes, s.out, s.it)  # a walk may start failed (at entry)
+    return LoopState(lanes, s.nxt + jnp.sum(valid), out, s.it)
+
+
+def body(dev: Device, s: LoopState, K, R) -> LoopState:
+    """One iteration: every lane one trial step, up to K events located and reset, the
+    finished lanes' results written, up to R new walks started."""
+    L = s.lanes.shape[1]
+    stepped, event, trials = _lanewise(lambda v: _advance(dev, v), s.lanes, out_axes=(1, 0, 1))
+    idx, _ = _slots(event, K)
+    take = jnp.minimum(idx, L - 1)
+    located = _lanewise(lambda v, w: _locate(dev, v, w), stepped[:, take], trials[:, take])
+    lanes = stepped.at[:, idx].set(located, mode="drop")
+    out, lanes = _finish(dev, lanes, s.out, s.it)
+    s = LoopState(lanes, s.nxt, out, s.it)
+    left = dev.S0.shape[0] - s.nxt
+    idle = jnp.sum(_cells(dev, lanes) < 0)
+    s = jax.lax.cond((left > 0) & (idle >= jnp.minimum(R, left)),
+                     lambda s: _refill(dev, s, R), lambda s: s, s)
+    return LoopState(s.lanes, s.nxt, s.out, s.it + 1)
+
+
+def cond(dev: Device, s: LoopState, shrink):
+    """Some lane still walks, or the queue has cells; with shrink: stop once the queue is
+    empty and at most `shrink` lanes walk (they finish in a narrower loop)."""
+    n_active = jnp.sum(_cells(dev, s.lanes) >= 0)
+    queued = s.nxt < dev.S0.shape[0]
+    go = (n_active > 0) | queued
+    return go if shrink is None else go & (queued | (n_active > shrink))
+
+
+def _narrow(dev: Device, s: LoopState, width) -> LoopState:
+    """The state with its walking lanes moved to a batch of `width` lanes."""
+    L = s.lanes.shape[1]
+    idx, _ = _slots(_cells(dev, s.lanes) >= 0, width)
+    tail = s.lanes[:, jnp.minimum(idx, L - 1)]
+    return LoopState(_idle(dev, tail, idx >= L), s.nxt, s.out, s.it)
+
+
 def run_device(model, cfg: Config, S0, clock0, rule, window, target, band):
     """Walk the cells S0: Float[n 5] of one device (rows that are not finite are skipped);
     returns the Cells of its cells."""
-    S_safe = jnp.where(jnp.isfinite(S0), S0, S0[0])  # padding rows: never walked
-    method = rk.method_for(_proto_state(model, S_safe[0])[1])
-    n_cells = S0.shape[0]
+    proto = _proto(model, S0[0])  # S0[0] is a cell: padding rows come last
+    method = rk.method_for(proto.y[1])
     L, K, R = cfg.lanes, min(cfg.event_slots, cfg.lanes), min(cfg.refill_slots, cfg.lanes)
     R = min(R, max(L // TAIL_SHRINK, 1))
-    tol = band * target
-    proto = _proto(model, S_safe[0])
-    pack, unpack = _packer(proto)
+    reading = (rule, window, target, band * target)
+    lane = _packing(proto, _row_of(proto, "cell"))
+    dev = Device(model, cfg, method, S0, clock0, reading, proto, lane,
+                 _packing(trial(model, method, proto)), None)
+    zero = jnp.zeros((), int)
+    dev = dev._replace(out=_packing(_result(dev, proto, zero)))
 
-    def result(ln, it):
-        return _result(cfg, ln, rule, window, target, tol, it)
-
-    pack_out, unpack_out = _packer(result(proto, jnp.zeros((), int)))
-    pack_trial, unpack_trial = _packer(trial(model, method, proto))
-    cell_row = _row_of(proto, "cell")
-
-    def fresh(cell):
-        i = jnp.minimum(cell, n_cells - 1)
-        real = (cell < n_cells) & jnp.all(jnp.isfinite(S0[i]))
-        return pack(start_walk(model, method, proto, S_safe[i], clock0[i],
-                           jnp.where(real, cell, -1), target, tol))
-
-    def finish(lanes, out, it):
-        """Write the results of finished lanes (cause set, or all steps walked); idle them."""
-        def one(v):
-            ln = unpack(v)
-            done = (ln.cell >= 0) & ((ln.cause != 0) | (ln.n >= cfg.steps))
-            return pack_out(result(ln, it)), done, ln.cell
-
-        res, done, cell = _lanewise(one, lanes, out_axes=(1, 0, 0))
-        out = out.at[:, jnp.where(done, cell, n_cells)].set(res, mode="drop")
-        return out, lanes.at[cell_row].set(jnp.where(done, -1.0, lanes[cell_row]))
-
-    def advance(v):
-        """One trial step of a lane: accepted, rejected, or an event to locate."""
-        ln = unpack(v)
-        tr = trial(model, method, ln)
-        active = ln.cell >= 0
-        bad = ~jnp.isfinite(tr.att.err) | (ln.tries >= model.max_steps)
-        event = active & (tr.fired | tr.failed) & ~bad
-        acc = tr.accepted & ~event & active
-        t1 = ln.t + tr.h
-        timeout = acc & (t1 >= (ln.t_phase + model.max_phase_time) * (1 - 1e-12))
-        new = ln._replace(
-            y=_where(acc, tr.att.y1, ln.y),
-            f=_where(acc, tr.att.f1, ln.f) if method.fsal else ln.f,
-            t=jnp.where(acc, t1, ln.t), g=jnp.where(acc, tr.g1, ln.g),
-            m=jnp.where(acc, tr.m1, ln.m), h=jnp.where(event, ln.h, tr.h * tr.factor),
-            tries=ln.tries + 1,
-            cause=jnp.where(active & bad, 5, jnp.where(timeout, 4, ln.cause)),
-            trials=ln.trials + active, accepted=ln.accepted + acc, waits=ln.waits + event)
-        return pack(new), event, pack_trial(tr)
-
-    def locate(v, w):
-        """The event of a slotted lane, in the trial step that crossed it."""
-        return pack(at_event(model, method, unpack(v), unpack_trial(w), target, tol))
-
-    def body(carry, L, K):
-        lanes, nxt, out, it = carry
-        stepped, event, trials = _lanewise(advance, lanes, out_axes=(1, 0, 1))
-        idx, _ = _slots(event, K)
-        take = jnp.minimum(idx, L - 1)
-        located = _lanewise(locate, stepped[:, take], trials[:, take])
-        lanes = stepped.at[:, idx].set(located, mode="drop")
-        out, lanes = finish(lanes, out, it)
-
-        idle = lanes[cell_row] < 0
-        left = n_cells - nxt
-
-        def refill(args):
-            lanes, nxt, out = args
-            ridx, take = _slots(idle, R)
-            valid = (jnp.arange(R) < jnp.sum(take)) & (nxt + jnp.arange(R) < n_cells)
-            lanes = lanes.at[:, jnp.where(valid, ridx, L)].set(
-                jax.vmap(fresh, out_axes=1)(nxt + jnp.arange(R)), mode="drop")
-            out, lanes = finish(lanes, out, it)  # a walk may start failed (beyond a margin)
-            return lanes, nxt + jnp.sum(valid), out
-
-        do_refill = (left > 0) & (jnp.sum(idle) >= jnp.minimum(R, left))
-        lanes, nxt, out = jax.lax.cond(do_refill, refill, lambda a: a, (lanes, nxt, out))
-        return lanes, nxt, out, it + 1
-
-    def walking(carry, shrink):
-        """Some lane still walks, or the queue has cells; with shrink: stop once the queue is
-        empty and at most `shrink` lanes walk (they finish in a narrower loop)."""
-        lanes, nxt, _, _ = carry
-        n_active = jnp.sum(lanes[cell_row] >= 0)
-        go = (n_active > 0) | (nxt < n_cells)
-        return go if shrink is None else go & ((nxt < n_cells) | (n_active > shrink))
-
-    lanes = jax.vmap(fresh, out_axes=1)(jnp.arange(L))
-    it = jnp.zeros((), int)
-    out = jnp.zeros((pack_out(result(proto, it)).shape[0], n_cells))
-    out, lanes = finish(lanes, out, it)
-    carry = (lanes, jnp.asarray(min(L, n_cells)), out, it)
+    lanes = jax.vmap(lambda c: _fresh(dev, c), out_axes=1)(jnp.arange(L))
+    out = jnp.zeros((dev.out.pack(_result(dev, proto, zero)).shape[0], S0.shape[0]))
+    out, lanes = _finish(dev, lanes, out, zero)
+    s = LoopState(lanes, jnp.asarray(min(L, S0.shape[0])), out, zero)
     L_tail = max(L // TAIL_SHRINK, 1)
     if L_tail < L:  # the last walks in a loop of fewer lanes, whose iterations cost less
-        carry = jax.lax.while_loop(lambda c: walking(c, L_tail), lambda c: body(c, L, K), carry)
-        lanes, nxt, out, it = carry
-        idx, _ = _slots(lanes[cell_row] >= 0, L_tail)
-        tail = lanes[:, jnp.minimum(idx, L - 1)]
-        tail = tail.at[cell_row].set(jnp.where(idx < L, tail[cell_row], -1.0))
-        carry = (tail, nxt, out, it)
-        L, K = L_tail, max(K // TAIL_SHRINK, 1)
-    out = jax.lax.while_loop(lambda c: walking(c, None), lambda c: body(c, L, K), carry)[2]
-    return _lanewise(unpack_out, out, out_axes=0)
+        s = jax.lax.while_loop(lambda s: cond(dev, s, L_tail), lambda s: body(dev, s, K, R), s)
+        s = _narrow(dev, s, L_tail)
+        K = max(K // TAIL_SHRINK, 1)
+    s = jax.lax.while_loop(lambda s: cond(dev, s, None), lambda s: body(dev, s, K, R), s)
+    return _lanewise(dev.out.unpack, s.out, out_axes=0)
 
 
 def _row_of(proto: Lane, field):
@@ -181,19 +259,8 @@ def _row_of(proto: Lane, field):
     return sum(int(np.prod(np.shape(a))) for a in jax.tree.leaves(before))
 
 
-def _result(cfg, ln: Lane, rule, window, target, tol, it) -> Cells:
-    """The Cells entry of a finished lane (at loop iteration it)."""
-    return Cells(steps=ln.n, cause=ln.cause, S=ln.S, clock=ln.clock,
-                 stable=stability(cfg, ln, rule, window, target, tol), trials=ln.trials,
-                 accepted=ln.accepted, waits=ln.waits, finished=it)
-
-
 def _where(mask, a, b):
     return jax.tree.map(lambda x, y: jnp.where(mask, x, y), a, b)
-
-
-def _proto_state(model, S):
-    return start_of_step(model.body, model.controller.with_gains(step_gains(model, S)), S)
 
 
 def _proto(model, S):
@@ -205,5 +272,6 @@ def _proto(model, S):
     f = jax.tree.map(jnp.zeros_like, (q, z))
     return Lane(y=(q, z), f=f, t=zero, h=jnp.full_like(zero, 1e-3), phase=i0, t_phase=zero,
                 foot=(zero, zero), td=(zero, zero), U=U, g=zero, m=zero, n=i0, tries=i0,
-                cause=i0, cell=i0, S=S, clock=zero, v_prev=zero, run=i0,
-                inband=jnp.asarray(True), trials=i0, accepted=i0, waits=i0)
+                cause=i0, cell=i0, S=S, clock=zero,
+                tr=verdict.Trackers(zero, i0, jnp.asarray(True)), trials=i0, accepted=i0,
+                waits=i0)

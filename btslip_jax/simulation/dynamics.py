@@ -1,40 +1,20 @@
 """The hybrid walking system of one step: vector field, event conditions, resets.
 
 Both integrators use these functions and nothing else of the physics: `step` (diffrax, one
-step at a time, differentiable) and `engine` (many walks at once, for sweeps). A step goes from
-one mid-stance section to the next (docs/conventions.md) through three phases:
-
-====== ============= ========================= ================ ===========
-phase  support       ends at                   `primary` is     stance leg
-====== ============= ========================= ================ ===========
-0      single, leg a touchdown of leg b (VBLA) touchdown_gap    a
-1      double        take-off of leg a         takeoff_load     (none)
-2      single, leg b section of leg b          -section_gap     b
-====== ============= ========================= ================ ===========
-
-Every phase ends where its `primary` condition crosses zero downward, and fails where its
-`failure_margin` does. Both take the phase index p as a traced integer, so that one solve
-(traced once) runs every phase. Leg a is the stance leg at the section that starts the step;
-legs are relabelled at the next section. The continuous state is y = (q, z): q a `BodyState`,
+step at a time, differentiable) and `engine` (many walks at once, for sweeps). Which phase a
+step is in, which condition ends it and what fails it is the phase machine's (`phases`): a
+step goes from one mid-stance section to the next through single support on leg a, double
+support, and single support on leg b. The continuous state is y = (q, z): q a `BodyState`,
 z = (z_a, z_b) the neural states of the two legs (pytrees of scalars, `()` for controllers
 without neural states).
 """
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
-from btslip_jax.constants import CAUSES  # noqa: F401 (re-exported: the causes' codes)
 from btslip_jax.mechanics.body import BodyState
 from btslip_jax.mechanics.legs import grf, leg
-
-TRUNK_MARGIN = 0.1  # rad: the trunk angle must stay in (0.1, pi - 0.1)
-
-
-def contact(p):
-    """Contact flags (leg a, leg b) of phase p (traced int): (1, 0), (1, 1), (0, 1)."""
-    return jnp.where(p < 2, 1.0, 0.0), jnp.where(p > 0, 1.0, 0.0)
 
 
 class Phase(NamedTuple):
@@ -79,8 +59,8 @@ def vector_field(body, y, t, ph: Phase):
     return (dq, dz), power
 
 
-# Event conditions, each scaled to order one (a Newton or bracketing root finder stops on the
-# change of the condition in its own units).
+# Event conditions (`phases` says which ends which phase), each scaled to order one (a
+# Newton or bracketing root finder stops on the change of the condition in its own units).
 
 
 def touchdown_gap(body, q):
@@ -97,40 +77,6 @@ def takeoff_load(body, y, t, ph: Phase):
 def section_gap(body, q, ph: Phase):
     """x_h - x_f of the new stance leg b, in L0 (ends phase 2)."""
     return (body.hip(q)[0] - ph.foot[1]) / body.L0
-
-
-def primary(p, body, y, t, ph: Phase):
-    """The condition that ends phase p (traced int) where it crosses zero downward: the
-    touchdown gap, the take-off load, minus the section gap (the hip passes the foot)."""
-    return jax.lax.switch(p, (lambda: touchdown_gap(body, y[0]),
-                              lambda: takeoff_load(body, y, t, ph),
-                              lambda: -section_gap(body, y[0], ph)))
-
-
-def margins(body, q, stance_leg):
-    """Failure margins, each crossing zero downward at a failure, in order of their cause
-    codes 1, 2, 2, 3: CoM height over L0/2 (in L0), the trunk angle's distance to its limits
-    (rad), and the stance leg's compression (in L0)."""
-    return jnp.stack([q.y / body.L0 - 0.5, q.phi - TRUNK_MARGIN, jnp.pi - TRUNK_MARGIN - q.phi,
-                      (body.L0 - stance_leg.l) / body.L0])
-
-
-MARGIN_CAUSE = (1, 2, 2, 3)
-
-
-def failure_margin(body, q, ph: Phase, p):
-    """The smallest failure margin of phase p (traced int), one condition for every failure;
-    the stance leg's compression counts in single support only (leg a in phase 0, leg b in
-    phase 2). Returns (margin, cause code of the smallest)."""
-    m = margins(body, q, leg(body, q, jnp.where(p == 0, ph.foot[0], ph.foot[1])))
-    m = m.at[3].set(jnp.where(p == 1, jnp.inf, m[3]))
-    return jnp.min(m), jnp.asarray(MARGIN_CAUSE)[jnp.argmin(m)]
-
-
-def no_midstance(body, q, ph: Phase):
-    """At take-off: the hip has reached or passed the new stance foot, so the step has no
-    single-support mid-stance (cause 6)."""
-    return section_gap(body, q, ph) >= 0
 
 
 # Resets at the section and at touchdown.

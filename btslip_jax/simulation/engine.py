@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
-from btslip_jax.constants import RULES
+from btslip_jax.constants import RULES, check_rule
 from btslip_jax.simulation.device_loop import Cells, run_device
 from btslip_jax.simulation.lane import Config
 from btslip_jax.simulation.step import default_clock
@@ -66,8 +66,7 @@ def make_params(model, *, steps=50, rule="settled", target_speed=None, band=0.05
     refill_slots default to lanes / 8 and lanes / 16 (an event every ~9 solver steps)."""
     event_slots = max(8, lanes // 8) if event_slots is None else event_slots
     refill_slots = max(4, lanes // 16) if refill_slots is None else refill_slots
-    if rule not in RULES:
-        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    check_rule(rule)
     for name, v in (("steps", steps), ("window", window), ("lanes", lanes),
                     ("event_slots", event_slots), ("refill_slots", refill_slots)):
         if int(v) != v or v < 1:

@@ -8,20 +8,28 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from btslip_jax.constants import Cause
 from btslip_jax.mechanics.legs import leg
-from btslip_jax.simulation import rk
+from btslip_jax.simulation import rk, verdict
 from btslip_jax.simulation.dynamics import (
     Phase,
-    contact,
-    failure_margin,
-    foot_placement,
-    no_midstance,
-    primary,
     start_of_step,
     state_to_section,
     swing_foot_x,
-    touchdown_gap,
     vector_field,
+)
+from btslip_jax.simulation.phases import (
+    DOUBLE,
+    SINGLE_A,
+    SINGLE_B,
+    contact,
+    crossed,
+    entry_cause,
+    event_cause,
+    failure_margin,
+    primary,
+    touchdown,
+    touches_down_at_once,
 )
 from btslip_jax.simulation.roots import chebyshev_points, interpolant_root
 
@@ -48,11 +56,9 @@ class Lane(NamedTuple):
     FSAL methods); h: next step size (s); phase 0/1/2 and its start time t_phase; foot, td:
     feet x (m) and touchdown times (s) of legs a, b; U: gains of this step; g, m: the phase's
     ending condition and the failure margin at (t, y); n: steps walked; tries: solver steps
-    in this phase; cause: failure code; cell: the start state's index (-1: idle); S: last
-    section state; clock: the stance leg's clock at S (s; `AbstractController`); v_prev, run,
-    inband:
-    stability trackers (last section speed, consecutive small speed changes, all speeds in
-    band)."""
+    in this phase; cause: `Cause` code; cell: the start state's index (-1: idle); S: last
+    section state; clock: the stance leg's clock at S (s; `AbstractController`); tr: the
+    stability rule's trackers (`verdict`); trials, accepted, waits: where the work went."""
 
     y: tuple
     f: tuple
@@ -71,9 +77,7 @@ class Lane(NamedTuple):
     cell: jnp.ndarray
     S: jnp.ndarray
     clock: jnp.ndarray
-    v_prev: jnp.ndarray
-    run: jnp.ndarray
-    inband: jnp.ndarray
+    tr: verdict.Trackers
     trials: jnp.ndarray
     accepted: jnp.ndarray
     waits: jnp.ndarray
@@ -111,35 +115,40 @@ def step_gains(model, S):
 
 def _begin_step(model, ln: Lane, S, clock) -> Lane:
     """The lane at the section S: body and neural states rebuilt from S (`dynamics`), the
-    new stance leg as leg a, touchdown at once if the swing foot is at or below ground."""
+    new stance leg as leg a, touchdown at once if the swing foot is at or below ground; its
+    cause is the new step's `entry_cause`."""
     body = model.body
     U = step_gains(model, S)
-    q, z = start_of_step(body, model.controller.with_gains(U), S)
-    now = touchdown_gap(body, q) <= 0
+    ctrl = model.controller.with_gains(U)
+    q, z = start_of_step(body, ctrl, S)
     zero = jnp.zeros_like(q.y)
-    foot = (zero, jnp.where(now, foot_placement(body, q), swing_foot_x(body, q)))
-    return ln._replace(y=(q, z), t=zero, t_phase=zero, phase=jnp.where(now, 1, 0), foot=foot,
-                       td=(-clock, zero), U=U, tries=jnp.zeros_like(ln.tries), S=S, clock=clock)
+    td = (-clock, zero)
+    foot = (zero, swing_foot_x(body, q))
+    cause = entry_cause(SINGLE_A, body, q, Phase(ctrl, foot, contact(SINGLE_A), td))
+    now = touches_down_at_once(body, q)
+    foot, td = jax.tree.map(lambda a, b: jnp.where(now, a, b),
+                            touchdown(body, ctrl, q, zero, foot, td, clock), (foot, td))
+    return ln._replace(y=(q, z), t=zero, t_phase=zero, phase=jnp.where(now, DOUBLE, SINGLE_A),
+                       foot=foot, td=td, U=U, tries=jnp.zeros_like(ln.tries), S=S, clock=clock,
+                       cause=cause)
 
 
 def start_walk(model, method, proto: Lane, S0, clock0, cell, target, tol):
     """A lane that starts walking from the section state S0 (cell index `cell`)."""
     ln = _begin_step(model, proto._replace(cell=cell), S0, clock0)
-    ln = ln._replace(v_prev=S0[0], run=jnp.zeros_like(proto.run),
-                     inband=jnp.abs(S0[0] - target) <= tol)
-    ln = _conditions(model, method, ln)
-    _, c0 = failure_margin(model.body, ln.y[0], _phase_args(model, ln), ln.phase)
-    return ln._replace(cause=jnp.where(ln.m <= 0, c0, 0))
+    return _conditions(model, method, ln._replace(tr=verdict.start(S0[0], target, tol)))
 
 
 class Trial(NamedTuple):
+    """One trial step: the attempt, its size h (s), acceptance and step-size factor, the
+    ending condition g1 and failure margin m1 at its end, and which of them it crossed."""
+
     att: rk.Attempt
     h: jnp.ndarray
     accepted: jnp.ndarray
     factor: jnp.ndarray
     g1: jnp.ndarray
     m1: jnp.ndarray
-    cause1: jnp.ndarray
     fired: jnp.ndarray
     failed: jnp.ndarray
 
@@ -154,24 +163,19 @@ def trial(model, method, ln: Lane) -> Trial:
     accepted = att.err < 1.0
     factor = rk.step_factor(att.err, accepted)
     g1 = primary(ln.phase, model.body, att.y1, ln.t + h, ph)
-    m1, cause1 = failure_margin(model.body, att.y1[0], ph, ln.phase)
-    fired = accepted & (ln.g > 0) & (g1 <= 0)
-    failed = accepted & (ln.m > 0) & (m1 <= 0)
-    return Trial(att, h, accepted, factor, g1, m1, cause1, fired, failed)
+    m1 = failure_margin(model.body, att.y1[0], ph, ln.phase)[0]
+    fired = accepted & crossed(ln.g, g1)
+    failed = accepted & crossed(ln.m, m1)
+    return Trial(att, h, accepted, factor, g1, m1, fired, failed)
 
 
 def stability(cfg: Config, ln: Lane, rule, window, target, tol):
-    """The verdict of rule (an index into RULES) for a lane that has finished (see
-    `walk.is_stable`)."""
-    survived = ln.n >= cfg.steps
-    verdicts = jnp.stack([ln.run >= jnp.minimum(window, cfg.steps),  # settled
-                          jnp.abs(ln.S[0] - target) <= tol,  # final
-                          ln.inband,  # every
-                          jnp.asarray(True)])  # survive
-    return survived & verdicts[rule]
+    """The verdict of rule (an index into RULES) for a lane that has finished
+    (`verdict.verdict`, the rule of every path)."""
+    return verdict.verdict(rule, ln.tr, ln.n >= cfg.steps, window, cfg.steps, target, tol)
 
 
-def at_event(model, method, ln: Lane, tr: Trial, target, tol) -> Lane:
+def at_event(model, method, cfg: Config, ln: Lane, tr: Trial, target, tol) -> Lane:
     """Locate the event of an event lane in its step and apply the phase's reset there."""
     body = model.body
     ph = _phase_args(model, ln)
@@ -192,29 +196,24 @@ def at_event(model, method, ln: Lane, tr: Trial, target, tol) -> Lane:
     y = rk.dense(method, ln.y, att.k, h, theta)
     t = ln.t + theta * h
     q = y[0]
-    m_ev, c_ev = failure_margin(body, q, ph, p)
-    fail = by_fail | (m_ev < 0)
     at = ln._replace(y=y, t=t, t_phase=t, tries=jnp.zeros_like(ln.tries))
 
-    touchdown = at._replace(phase=jnp.ones_like(p), foot=(ln.foot[0], foot_placement(body, q)),
-                            td=(ln.td[0], ph.controller.touchdown_clock(t, ln.clock)))
-    takeoff = at._replace(phase=jnp.full_like(p, 2))
-    past = no_midstance(body, q, ph)
-
+    foot, td = touchdown(body, ph.controller, q, t, ln.foot, ln.td, ln.clock)
+    down = at._replace(phase=jnp.full_like(p, DOUBLE), foot=foot, td=td)
+    takeoff = at._replace(phase=jnp.full_like(p, SINGLE_B),
+                          cause=entry_cause(SINGLE_B, body, q, ph))
     S = state_to_section(q)
-    v = S[0]
-    n = ln.n + 1
-    small = jnp.abs(v - ln.v_prev) <= tol
     clock = ph.controller.next_clock(ln.clock, t, t - ln.td[1])
-    walked = at._replace(n=n, S=S, clock=clock, v_prev=v,
-                         run=jnp.where(small, ln.run + 1, 0),
-                         inband=ln.inband & (jnp.abs(v - target) <= tol))
+    walked = at._replace(n=ln.n + 1, S=S, clock=clock, tr=verdict.track(ln.tr, S[0], target, tol))
     section = _begin_step(model, walked, S, clock)
+    section = section._replace(cause=jnp.where(walked.n < cfg.steps, section.cause, Cause.none))
 
-    new = jax.tree.map(lambda a, b, c: jnp.where(p == 0, a, jnp.where(p == 1, b, c)),
-                       touchdown, takeoff, section)
+    new = jax.tree.map(lambda a, b, c: jnp.where(p == SINGLE_A, a, jnp.where(p == DOUBLE, b, c)),
+                       down, takeoff, section)
     new = _conditions(model, method, new)
-    cause = jnp.where(fail, c_ev, jnp.where((p == 1) & past, 6, 0))
-    # a failed lane keeps its last section (S, n) and reports the cause
-    new = jax.tree.map(lambda a, b: jnp.where(cause != 0, a, b), ln, new)
+    # a phase that failed keeps its last section (S, n) and reports the cause; a failure on
+    # entering the next phase is reported from there
+    failed = event_cause(by_fail, body, q, ph, p)
+    new = jax.tree.map(lambda a, b: jnp.where(failed != Cause.none, a, b), ln, new)
+    cause = jnp.where(failed != Cause.none, failed, new.cause)
     return new._replace(cause=cause, waits=ln.waits - 1)  # this event found its slot

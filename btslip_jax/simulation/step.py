@@ -1,7 +1,8 @@
 """One walking step as three event-terminated diffrax solves of one traced phase solve
 (differentiable).
 
-The phases, their events and resets are those of `btslip_jax.simulation.dynamics`. A step is a
+The phases, their events, resets and failure causes are those of the phase machine,
+`btslip_jax.simulation.phases`. A step is a
 `lax.scan` over the phase index p = 0, 1, 2 of one solve (`solve_phase`, traced and compiled
 once for the three phases: the phase-specific parts, contact flags, ending condition and
 failure margins, take p as a traced value), followed by the phase's reset. Every solve has
@@ -20,19 +21,24 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from btslip_jax.constants import CAUSES, Cause
 from btslip_jax.simulation.dynamics import (
-    CAUSES,
     Phase,
-    contact,
-    failure_margin,
-    foot_placement,
-    no_midstance,
-    primary,
     start_of_step,
     state_to_section,
     swing_foot_x,
-    touchdown_gap,
     vector_field,
+)
+from btslip_jax.simulation.phases import (
+    DOWNWARD,
+    SINGLE_A,
+    contact,
+    entry_cause,
+    event_cause,
+    failure_margin,
+    primary,
+    touchdown,
+    touches_down_at_once,
 )
 from btslip_jax.simulation.roots import Illinois
 from btslip_jax.simulation.trajectory import sample_phase
@@ -63,7 +69,7 @@ def _cond_fail(t, y, args, **kw):
 
 
 EVENT = dfx.Event((_cond_primary, _cond_fail), root_finder=Illinois(rtol=1e-12, atol=1e-12),
-                  direction=(False, False))
+                  direction=(DOWNWARD, DOWNWARD))
 """The end of a phase: its primary condition or its failure margin crossing zero downward."""
 
 
@@ -78,7 +84,7 @@ class PhaseResult(NamedTuple):
 
 
 def solve_phase(model, p, y0, t0, ph: Phase, skip, samples=0):
-    """Integrate phase p (traced int: 0, 1, 2 of `dynamics`) from (t0, y0 = (q, z, e)) until
+    """Integrate phase p (traced int: 0, 1, 2 of `phases`) from (t0, y0 = (q, z, e)) until
     its event, a failure, or the time limit. skip: if true the phase has zero length (event at
     t0). samples: if > 0, that many dense samples of the phase (`trajectory.sample_phase`).
     Returns a PhaseResult; a failed phase returns its start (t0, y0) with the cause."""
@@ -102,15 +108,13 @@ def solve_phase(model, p, y0, t0, ph: Phase, skip, samples=0):
         adjoint=adjoint,
     )
     y_end = jax.tree.map(lambda a: a[-1], sol.ys)
-    marg, worst = failure_margin(body, y_end[0], ph, p)
-    by_event = jnp.where(sol.event_mask[0], 0, worst)
     fired = sol.event_mask[0] | sol.event_mask[1]
     ok = sol.result == dfx.RESULTS.successful
     ev = sol.result == dfx.RESULTS.event_occurred
-    cause = jnp.where(skip, 0, jnp.where(ev & fired, by_event, jnp.where(ok, 4, 5)))
-    # Earliest wins: a failure already visible at the primary event's state counts.
-    cause = jnp.where((cause == 0) & ~skip & (marg < 0), worst, cause)
-    bad = cause != 0
+    at_event = event_cause(~sol.event_mask[0], body, y_end[0], ph, p)
+    cause = jnp.where(skip, Cause.none, jnp.where(ev & fired, at_event,
+                                                  jnp.where(ok, Cause.timeout, Cause.solver)))
+    bad = cause != Cause.none
     t_end = jnp.where(bad, t0, sol.ts[-1])
     y_end = jax.tree.map(lambda a, b: jnp.where(bad, a, b), y0, y_end)
     parts = sample_phase(body, sol, t0, t_end, y_end, ph, samples) if samples else None
@@ -169,23 +173,20 @@ def step(model, S, U=None, clock=None, push=None, alive=True, samples=0):
     def phase(c: _Between, p):
         ph = Phase(ctrl, c.foot, contact(p), c.td)
         q = c.y[0]
-        fresh = ~dead & (c.cause == 0)
-        starts_over = jnp.where(p == 0, touchdown_gap(body, q) <= 0,  # foot already down
-                                (p == 2) & no_midstance(body, q, ph))
-        # a step that starts past a failure margin (a section state with the stance leg
-        # longer than L0, say) fails at once: a margin is watched for its downward crossing
-        m0, c0 = failure_margin(body, q, ph, p)
-        failed = (p == 0) & (m0 <= 0)
-        r = solve_phase(model, p, c.y, c.t, ph, ~fresh | starts_over | failed, samples)
-        cause = jnp.where(fresh, jnp.where(failed, c0, jnp.where((p == 2) & starts_over, 6,
-                                                                 r.cause)), c.cause)
+        fresh = ~dead & (c.cause == Cause.none)
+        entry = entry_cause(p, body, q, ph)
+        at_once = (p == SINGLE_A) & touches_down_at_once(body, q)  # foot already down
+        r = solve_phase(model, p, c.y, c.t, ph, ~fresh | at_once | (entry != Cause.none),
+                        samples)
+        cause = jnp.where(fresh, jnp.where(entry != Cause.none, entry, r.cause), c.cause)
         # the reset at touchdown (the end of phase 0): the new foot, the push
         q1 = r.y[0]
-        down = p == 0
-        x_b = jnp.where(down, foot_placement(body, q1), c.foot[1])
+        down = p == SINGLE_A
+        foot, td = jax.tree.map(lambda a, b: jnp.where(down, a, b),
+                                touchdown(body, ctrl, q1, r.t, c.foot, c.td, clock),
+                                (c.foot, c.td))
         q1 = q1._replace(phid=jnp.where(down & ~jnp.isnan(push), push, q1.phid))
-        td_b = jnp.where(down, ctrl.touchdown_clock(r.t, clock), c.td[1])
-        nxt = _Between((q1,) + tuple(r.y[1:]), r.t, (c.foot[0], x_b), (c.td[0], td_b), cause)
+        nxt = _Between((q1,) + tuple(r.y[1:]), r.t, foot, td, cause)
         return nxt, (r.t, r.samples)
 
     first = _Between((q0, z0, zero), zero, (zero, swing_foot_x(body, q0)), (-clock, zero),
@@ -201,7 +202,7 @@ def step(model, S, U=None, clock=None, push=None, alive=True, samples=0):
         hip_energy=last.y[2],
         clock=ctrl.next_clock(clock, t3, t3 - last.td[1]),
     )
-    S_next = jnp.where((last.cause != 0) | dead, S, state_to_section(last.y[0]))
+    S_next = jnp.where((last.cause != Cause.none) | dead, S, state_to_section(last.y[0]))
     return S_next, info, parts
 
 

@@ -5,7 +5,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from btslip_jax.constants import RULES
+from btslip_jax.constants import RULES, Cause, check_rule
+from btslip_jax.simulation import verdict
 from btslip_jax.simulation.exported import exported_jit
 from btslip_jax.simulation.step import StepInfo, check_section_state, default_clock, step
 from btslip_jax.simulation.trajectory import Trajectory, sample_step
@@ -35,25 +36,16 @@ class Walk(NamedTuple):
 
 
 def is_stable(speeds, n_steps, steps, rule="settled", target=1.0, band=0.05, window=10):
-    """The paper's step-to-fall rule in the readings of docs/conventions.md.
-
-    speeds: Float[steps+1] mid-stance speeds (m/s); n_steps: steps completed of `steps`.
-    settled: no failure, and over the last `window` steps no step-to-step speed change above
-    band * target. final: no failure and the last speed within band * target of target.
-    every: no failure and every speed within the band. survive: no failure.
+    """The paper's step-to-fall rule in the reading `rule` (`simulation.verdict`, one
+    definition for every path): speeds: Float[n] mid-stance speeds (m/s) of consecutive
+    sections; n_steps: steps completed of `steps`; target (m/s), band (relative), window
+    (steps) as there.
     """
-    if rule not in RULES:
-        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
-    survived = n_steps >= steps
+    check_rule(rule)
     tol = band * target
-    if rule == "survive":
-        return survived
-    if rule == "settled":
-        tail = speeds[-(window + 1):]
-        return survived & jnp.all(jnp.abs(jnp.diff(tail)) <= tol)
-    if rule == "final":
-        return survived & (jnp.abs(speeds[-1] - target) <= tol)
-    return survived & jnp.all(jnp.abs(speeds - target) <= tol)
+    trackers = verdict.fold(speeds, target, tol)
+    return verdict.verdict(RULES.index(rule), trackers, n_steps >= steps, window,
+                           jnp.shape(speeds)[0] - 1, target, tol)
 
 
 def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None, band=0.05,
@@ -65,8 +57,7 @@ def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None,
     m/s, default the model's. dense: samples per phase for a dense trajectory (0: none).
     Jit- and vmap-compatible (rule, steps and dense are static).
     """
-    if rule not in RULES:
-        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    check_rule(rule)
     check_section_state(S0, "S0")
     target = model.speed if target_speed is None else target_speed
     S0 = jnp.asarray(S0, float)
@@ -78,7 +69,7 @@ def walk(model, S0, steps=50, *, rule="settled", pushes=None, target_speed=None,
         k, push = xs
         U = model.controller.gains() if model.policy is None else model.policy(S)
         S1, info, parts = step(model, S, U, clk, push, alive, samples=dense)
-        ok = alive & (info.cause == 0)
+        ok = alive & (info.cause == Cause.none)
         out = (S1, info, U, t + info.step_time * ok, ok)
         if dense:
             out = out + (sample_step(parts, t, x, k),)

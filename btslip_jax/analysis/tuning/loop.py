@@ -11,7 +11,7 @@ import numpy as np
 
 from btslip_jax.analysis.tuning.objectives import make_objective
 from btslip_jax.analysis.tuning.params import from_theta
-from btslip_jax.constants import CAUSES
+from btslip_jax.constants import CAUSES, Cause
 from btslip_jax.simulation.progress import emit
 
 NMF_SEED = (1.0237, 1.0901, 0.001, 1.5716, 0.0303)
@@ -45,7 +45,7 @@ def _value(obj, theta, S_guess):
 def check_aux(obj, aux):
     """Raise RuntimeError if the fixed point was not found or its step fails."""
     cause, res = int(aux["cause"]), float(aux["residual"])
-    if cause != 0:
+    if cause != Cause.none:
         raise RuntimeError(f"tune: the gait's step fails ({CAUSES[cause]})")
     if not res < obj.accept:
         raise RuntimeError(f"tune: the fixed point was not found (residual {res:.3g})")
