@@ -75,5 +75,5 @@ def test_imex_stiff_lag_converges():
     exact = (np.exp(-0.2) - np.exp(-0.2 / eps)) / (1 - eps)
     e10, e5 = abs(run(0.01) - exact), abs(run(0.005) - exact)
     assert e5 < e10 < 1e-5
-    assert rk.method_for((jnp.ones(2), jnp.ones(2))) is rk.TSIT5_LAGS  # neural states z
+    assert rk.method_for((jnp.ones(2), jnp.ones(2))) is rk.KENCARP5  # neural states z
     assert rk.method_for((jnp.zeros(0), jnp.zeros(0))) is rk.TSIT5

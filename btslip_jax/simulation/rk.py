@@ -2,7 +2,7 @@
 
 The state is y = (q, z): the body state q and the neural states z. Without neural states
 (FMCH, quasi-static nmF) the step is Tsit5's, the method of the diffrax steps. With them
-(nmF's lags: 1 ms, stiff for an explicit method) the step is partitioned (`TSIT5_LAGS`):
+(nmF's lags: 1 ms, stiff for an explicit method) `TSIT5_LAGS` is a partitioned step:
 the mechanics by Tsit5's tableau, each neural component, z' = -lam z + g (its constant rate
 lam, its forcing g from the body state and the components before it in its chain), by an
 exponential formula exact for a cubic forcing polynomial, Hermite data of g at the step's
@@ -12,9 +12,10 @@ cubic forcing, estimated from its defect at the midpoint of the step's dense out
 rates are read off the vector field (-diag of d dz / dz), so the controller needs nothing
 beyond its `neural_rhs`.
 
-`KENCARP5` is the IMEX step it replaced (Kennedy and Carpenter's ARK5(4)8L[2]SA, diffrax's
-KenCarp5: mechanics explicit, lags implicit, the implicit stage solved in closed form by the
-controller's `neural_implicit`), kept as the baseline of benchmarks/nmf_solver.py:
+The engine's default for neural states is still `KENCARP5` (`method_for`: TSIT5_LAGS takes
+fewer trial steps but costs more per step; docs/engine.md), the IMEX step of Kennedy and
+Carpenter's ARK5(4)8L[2]SA (diffrax's KenCarp5: mechanics explicit, lags implicit, the
+implicit stage solved in closed form by the controller's `neural_implicit`):
 
     Q_i = q_n + h sum_{j<i} a_E[i,j] dq_j
     Z_i = z_n + h sum_{j<i} a_I[i,j] dz_j + h gamma dz_i,    (dq_i, dz_i) = f(t_i, Q_i, Z_i).
@@ -170,8 +171,10 @@ TSIT5_LAGS = TSIT5._replace(lags=Lags(tuple(_hermite(float(c)) for c in TSIT5.c[
 
 
 def method_for(z) -> Method:
-    """TSIT5_LAGS for a state with neural states z (any non-empty leaf), else Tsit5."""
-    return TSIT5_LAGS if any(np.size(a) for a in jax.tree.leaves(z)) else TSIT5
+    """KenCarp5 (IMEX) for a state with neural states z (any non-empty leaf), else Tsit5.
+    TSIT5_LAGS takes 1.8x fewer trial steps on nmF but costs 4x more per trial step in the
+    engine, so it is not the default (docs/engine.md, benchmarks/nmf_solver.py)."""
+    return KENCARP5 if any(np.size(a) for a in jax.tree.leaves(z)) else TSIT5
 
 
 class Attempt(NamedTuple):
