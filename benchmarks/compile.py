@@ -15,6 +15,8 @@ JAX's persistent compilation cache is off in that process (the command line turn
 event of `jax.monitoring` is counted and saved: no hit, so the figures are a cold start. From
 the optimized HLO (``compiled.as_text()``) it counts instructions, while loops and fusions.
 Prints a table and saves benchmarks/results/compile.json (--note: free text saved with it).
+--tail-shrink N sets `device_loop.TAIL_SHRINK` in the child (1: no tail loop, one while loop
+instead of two) and saves compile_tail<N>.json instead.
 """
 
 import argparse
@@ -80,6 +82,10 @@ def child(args):
     import btslip_jax as bj
 
     devices = bj.use_all_cores(args.devices[0])
+    if args.tail_shrink:
+        from btslip_jax.simulation import device_loop
+
+        device_loop.TAIL_SHRINK = args.tail_shrink
     import jax
 
     jax.config.update("jax_enable_compilation_cache", False)
@@ -123,6 +129,7 @@ def child(args):
 def run_child(args, model, devices, starts_path, speed):
     """The child's result dict for one model on `devices` JAX CPU devices."""
     cmd = [sys.executable, __file__, "--child", "--model", model, "--rtol", str(args.rtol),
+           "--tail-shrink", str(args.tail_shrink),
            "--devices", str(devices), "--starts", starts_path, "--speed", repr(speed)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
     print(f"[{model}, {devices} device(s)] compiling ...", file=sys.stderr, flush=True)
@@ -156,6 +163,8 @@ def main():
     ap.add_argument("--grid", default="anchor", choices=["anchor", "paper", "coarse", "fine"])
     ap.add_argument("--rtol", type=float, default=1e-6)
     ap.add_argument("--note", default="", help="free text saved with the results")
+    ap.add_argument("--tail-shrink", type=int, default=0,
+                    help="device_loop.TAIL_SHRINK in the child (0: the engine's own)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--model", help=argparse.SUPPRESS)
@@ -181,7 +190,7 @@ def main():
     print_table(rows, args.note)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "compile.json"
+    path = out / (f"compile_tail{args.tail_shrink}.json" if args.tail_shrink else "compile.json")
     path.write_text(json.dumps({
         "note": args.note, "grid": args.grid, "cores": len(os.sched_getaffinity(0)),
         "load_average_1_5_15_min": load,

@@ -1,0 +1,81 @@
+"""The engine's tail loop (`device_loop.TAIL_SHRINK`) for and against: compile time and warm
+sweep time, with and without it, side by side in one process.
+
+    python benchmarks/tail_loop.py [--model fmch] [--grids anchor paper] [--repeats 3]
+
+Once a device's queue is empty and at most lanes / TAIL_SHRINK walks are left, the engine
+moves them to a narrower loop; XLA then compiles the loop body twice. This script compiles
+the engine both ways (TAIL_SHRINK 8, the default, and 1: no tail loop; different lane counts,
+257 and 264, so that each is its own compilation), then times warm sweeps of the grids'
+cells alternately, `repeats` times each. Prints the first call (compilation included) and
+the warm wall and CPU seconds of each; saves benchmarks/results/tail_loop.json.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from basin import build, grid, starts  # noqa: E402
+
+VARIANTS = {"tail loop (TAIL_SHRINK 8)": 8, "no tail loop (TAIL_SHRINK 1)": 1}
+
+
+def timed(fn):
+    """(fn(), wall s, CPU s of the process)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--model", default="fmch", choices=["fmch", "nmf"])
+    ap.add_argument("--grids", nargs="+", default=["anchor", "paper"])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    args = ap.parse_args()
+
+    import btslip_jax.simulation.device_loop as device_loop
+    from btslip_jax.analysis.gait import find_gait
+    from btslip_jax.simulation.engine import walk_cells
+
+    gait = find_gait(build(args.model))
+    model = build(args.model, rtol=1e-6, atol=1e-8)
+    rows = []
+    for name in args.grids:
+        S0 = starts(model, gait.S, *grid(name))
+
+        def sweep(shrink, S0=S0):
+            device_loop.TAIL_SHRINK = shrink  # read when the engine is traced
+            return walk_cells(model, S0, target_speed=gait.speed, lanes=256 + shrink)[0]
+
+        first = {label: timed(lambda s=shrink: sweep(s))[1:] for label, shrink in VARIANTS.items()}
+        warm = {label: [] for label in VARIANTS}
+        for _ in range(args.repeats):
+            for label, shrink in VARIANTS.items():
+                cells, wall, cpu = timed(lambda s=shrink: sweep(s))
+                warm[label].append({"wall_s": wall, "cpu_s": cpu,
+                                    "walking_steps": int(cells.steps.sum())})
+        for label in VARIANTS:
+            rows.append({"grid": name, "variant": label, "cells": len(S0),
+                         "first_call_s": first[label][0], "first_call_cpu_s": first[label][1],
+                         "warm": warm[label]})
+            w = warm[label]
+            print(f"{name:7s} {label:28s} first call {first[label][0]:6.1f} s "
+                  f"({first[label][1]:.1f} CPU s); warm "
+                  + ", ".join(f"{r['wall_s']:.2f} s ({r['cpu_s']:.2f})" for r in w)
+                  + f"; {w[0]['walking_steps']} walking steps")
+    out = Path(args.out) / "tail_loop.json"
+    out.write_text(json.dumps({"model": args.model, "load_average": os.getloadavg(),
+                               "rows": rows}, indent=1))
+    print(f"saved {out}")
+
+
+if __name__ == "__main__":
+    main()
