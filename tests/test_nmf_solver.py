@@ -128,11 +128,20 @@ def _random_box_starts(model, gait, n, seed):
                      for a, b in zip(phi, phid, strict=True)])
 
 
+@pytest.fixture
+def lags_engine(monkeypatch):
+    """The engine with TSIT5_LAGS for neural states (not its default: rk.method_for); its
+    compilations are dropped before and after (one per model kind, whatever the method)."""
+    jax.clear_caches()
+    monkeypatch.setattr(rk, "method_for", lambda z: rk.TSIT5_LAGS if jax.tree.leaves(z)
+                        and any(np.size(a) for a in jax.tree.leaves(z)) else rk.TSIT5)
+    yield
+    jax.clear_caches()
+
+
 def _compare_with_tight_walks(model, gait, n, seed, min_kept):
-    """The engine (default solver: TSIT5_LAGS for nmF) against walk_jit at rtol 1e-10 on
-    the starts with a margin (tests/margins.py): same steps, cause and verdict."""
-    assert rk.method_for(start_of_step(model.body, model.controller,
-                                       jnp.asarray(gait.S))[1]) is rk.TSIT5_LAGS
+    """The engine with TSIT5_LAGS against walk_jit at rtol 1e-10 on the starts with a margin
+    (tests/margins.py): same steps, cause and verdict."""
     S0 = _random_box_starts(model, gait, n, seed)
     target = float(gait.speed)
     cells = walk_cells(model, S0, target_speed=target)[0]
@@ -146,18 +155,18 @@ def _compare_with_tight_walks(model, gait, n, seed, min_kept):
     return cells
 
 
-def test_engine_equals_tight_walks_20_cells(nmf_gait):
+def test_engine_equals_tight_walks_20_cells(nmf_gait, lags_engine):
     _compare_with_tight_walks(bj.nmf(rtol=1e-6, atol=1e-8), nmf_gait, 20, seed=1, min_kept=18)
 
 
 @pytest.mark.slow
-def test_engine_equals_tight_walks_200_cells(nmf_gait):
+def test_engine_equals_tight_walks_200_cells(nmf_gait, lags_engine):
     _compare_with_tight_walks(bj.nmf(rtol=1e-6, atol=1e-8), nmf_gait, 200, seed=0,
                               min_kept=190)
 
 
 @pytest.mark.slow
-def test_engine_equals_tight_walks_slow_lags():
+def test_engine_equals_tight_walks_slow_lags(lags_engine):
     """T = 10 ms, dP = 20 ms as 4 lags: 50 random starts."""
     model = bj.nmf(rtol=1e-6, atol=1e-8, T=0.01, dP=0.02, lags=4)
     gait = bj.find_gait(model, S0=S_SEED)
