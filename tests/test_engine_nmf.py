@@ -13,8 +13,6 @@ import btslip_jax as bj
 from btslip_jax.simulation.engine import walk_cells
 from btslip_jax.simulation.walk import walk_jit
 
-S_SEED = np.array([1.0237, 1.0901, 0.0010, 1.5716, 0.0303])  # near the nmF gait
-
 
 def _random_box_starts(model, gait, n, seed):
     """n starts in the paper's box: phi 60..120 deg, phid -200..150 deg/s, from the gait."""
@@ -51,8 +49,9 @@ def test_engine_equals_tight_walks_200_cells(nmf_gait):
 
 
 @pytest.mark.slow
-def test_engine_equals_tight_walks_slow_lags():
-    """T = 10 ms, dP = 20 ms as 4 lags: 50 random starts."""
+def test_engine_equals_tight_walks_slow_lags(nmf_gait):
+    """T = 10 ms, dP = 20 ms as 4 lags: 50 random starts about Table 3's gait (this model
+    has no gait near it: find_gait's step from there has no mid-stance), its speed as the
+    target."""
     model = bj.nmf(rtol=1e-6, atol=1e-8, T=0.01, dP=0.02, lags=4)
-    gait = bj.find_gait(model, S0=S_SEED)
-    _compare_with_tight_walks(model, gait, 50, seed=2, min_kept=45)
+    _compare_with_tight_walks(model, nmf_gait, 50, seed=2, min_kept=45)
