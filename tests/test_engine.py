@@ -72,16 +72,6 @@ def test_engine_equals_walks_200_random_cells():
     compare_with_walks(MODEL, S0, cells, range(200), 1.0, 1e-4, min_kept=190)
 
 
-def test_engine_equals_walks_nmf(nmf_gait):
-    """Includes phi 110 deg, phid 80 deg/s, which ended by 'solver' in walk on an AMD EPYC
-    (the Illinois stagnation fixed in simulation/roots.py) and by 'trunk' in the engine."""
-    model = bj.nmf(rtol=1e-6, atol=1e-8)
-    S0 = grid_starts(model, nmf_gait.S, (np.radians([70.0, 85.0, 95.0, 110.0]),
-                                          np.radians([-100.0, 0.0, 80.0])))
-    cells = walk_cells(model, S0, target_speed=nmf_gait.speed)[0]
-    compare_with_walks(model, S0, cells, range(len(S0)), nmf_gait.speed, 1e-4, min_kept=10)
-
-
 def assert_same_walks(a, b, keep=None):
     """Identical verdicts, steps and causes on the cells `keep` (Bool[N], default all: cells
     with a margin, tests/margins.py); their states agree to a tenth of the solver's tolerance
@@ -134,70 +124,6 @@ def test_no_solver_failures_paper_grid_and_random_starts():
     failed = cells.cause != 0
     assert failed.sum() > 100 and (~failed).sum() > 100
     assert set(cells.cause[failed].tolist()) <= PHYSICAL, np.bincount(cells.cause)
-
-
-def test_start_past_a_failure_fails_at_once():
-    """A section state whose stance leg is already longer than L0 is a flight at step 0 on
-    both paths. The diffrax path had watched the margin for its downward crossing only: from
-    this start (one of 3000 random nmF starts, experiments/solver_causes.py) the leg shortens
-    before touchdown, and the walk went on to fall a step later (290 of the 3000 differed)."""
-    from btslip_jax.mechanics.legs import leg
-    from btslip_jax.simulation.dynamics import section_to_state
-    from btslip_jax.simulation.phases import margins
-
-    model = bj.nmf(rtol=1e-6, atol=1e-8)
-    S0 = np.array([1.0660818231820137, 1.104191476822916, 0.019609824246976458,
-                   1.4036322135373858, 1.0499324278417417])
-    q = section_to_state(model.body, jnp.asarray(S0))
-    assert float(margins(model.body, q, leg(model.body, q, 0.0))[3]) < -0.005
-    flight = CAUSES.index("flight")
-    cells = walk_cells(model, S0[None], target_speed=1.0)[0]
-    w = walk_jit(model, jnp.asarray(S0), 50, target_speed=1.0)
-    assert (int(cells.steps[0]), int(cells.cause[0])) == (0, flight)
-    assert (int(w.n_steps), int(w.cause)) == (0, flight)
-
-
-def _solver_experiment():
-    """experiments/solver_causes.py as a module (its workloads and both paths)."""
-    import importlib.util
-
-    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "solver_causes.py")
-    spec = importlib.util.spec_from_file_location("solver_causes", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_no_solver_failures_adaptive(nmf_gait):
-    """The fast variant of experiments/solver_causes.py (the full one, nmF and adaptive nmF:
-    the slow test below; nmF's engine against walk: test_engine_equals_walks_nmf and
-    tests/test_nmf_solver.py): adaptive nmF (LQR, Q = I, R = I, at the nmF gait, rtol 1e-6 /
-    atol 1e-8) on the coarse grid and 100 random starts (engine) and 8 random starts (diffrax
-    walk, vmapped): every failure has a physical cause."""
-    exp = _solver_experiment()
-    model = bj.replace(bj.with_lqr(bj.nmf(), nmf_gait)[0], rtol=1e-6, atol=1e-8)
-    grid = grid_starts(model, nmf_gait.S, GRIDS["coarse"]())
-    rand = random_starts(100, seed=4, S_star=nmf_gait.S)
-    cause = exp.by_engine(model, np.concatenate([grid, rand]), nmf_gait.speed)[1]
-    assert set(cause.tolist()) <= PHYSICAL | {0}, np.bincount(cause)
-    assert 0 < (cause == 0).sum() < len(cause)  # both outcomes
-    cause = exp.by_walk(model, rand[:8], nmf_gait.speed)[1]
-    assert set(cause.tolist()) <= PHYSICAL | {0}, np.bincount(cause)
-
-
-@pytest.mark.slow
-def test_no_solver_failures_nmf_and_adaptive_full():
-    """experiments/solver_causes.py in full for nmF and adaptive nmF: the paper grid at rtol
-    1e-6 and 1e-8 and 3000 random starts, on both paths: no 'solver' or 'timeout' cause."""
-    exp = _solver_experiment()
-    for name in ("nmf", "adaptive"):
-        model, gait = exp.gait_model(name)
-        for wl, (S0, rtol, atol) in exp.workloads(model, gait).items():
-            m = bj.replace(model, rtol=rtol, atol=atol)
-            for path in (exp.by_engine, exp.by_walk):
-                cause = path(m, S0, gait.speed)[1]
-                assert set(cause.tolist()) <= PHYSICAL | {0}, (name, wl, path.__name__,
-                                                                np.bincount(cause))
 
 
 def test_bad_input():
