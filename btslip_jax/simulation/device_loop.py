@@ -238,10 +238,11 @@ def run_device(model, cfg: Config, S0, clock0, rule, window, target, band):
     dev = Device(model, cfg, method, S0, clock0, reading, proto, lane,
                  _packing(trial(model, method, proto)), None)
     zero = jnp.zeros((), int)
-    dev = dev._replace(out=_packing(_result(dev, proto, zero)))
+    example = _result(dev, proto, zero)  # a Cells entry: its packing, and the results' rows
+    dev = dev._replace(out=_packing(example))
 
     lanes = jax.vmap(lambda c: _fresh(dev, c), out_axes=1)(jnp.arange(L))
-    out = jnp.zeros((dev.out.pack(_result(dev, proto, zero)).shape[0], S0.shape[0]))
+    out = jnp.zeros((dev.out.pack(example).shape[0], S0.shape[0]))
     out, lanes = _finish(dev, lanes, out, zero)
     s = LoopState(lanes, jnp.asarray(min(L, S0.shape[0])), out, zero)
     L_tail = max(L // TAIL_SHRINK, 1)
