@@ -60,6 +60,7 @@ def run(monkeypatch, capsys):
     (["shock", "--rule", "often"], "settled"),
     (["shock", "--sign", "2"], "both"),
     (["basin", "--refine", "--rule", "often"], "settled"),
+    (["basin", "--refine", "--margin", "-1"], ">= 0"),
 ])
 def test_bad_input_exits_2_one_line(run, argv, words):
     code, out, err = run(*argv, "--quiet")
@@ -93,8 +94,8 @@ def test_stability_run(run, tmp_path):
 
 @pytest.mark.slow
 def test_basin_refine_run(run, tmp_path):
-    """The coarse grid by refinement (its 16 x 21 cells are one coarse level): the area is
-    the stable cells times the cell, the files are written."""
+    """The coarse grid (16 x 21 cells) by refinement from a lattice of every other cell: the
+    area is the stable cells times the cell, the files are written."""
     out = tmp_path / "rb"
     code, text, _ = run("basin", "--refine", "--grid", "coarse", "--steps", "10", "--rule",
                         "survive", "--chunk", "256", "--out", str(out), "--json", "--quiet")

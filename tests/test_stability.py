@@ -151,12 +151,32 @@ def test_refine_grid_synthetic():
     assert (cause[~walked] == -1).all() and walked[boundary_cells(truth)].all()
 
 
+def test_refine_grid_follows_a_missed_feature():
+    """A half-plane with a peninsula 3 cells wide, thinner than the 16-cell lattice and the
+    inference see: the verification rounds follow it from where it leaves the boundary, and
+    give the grid exactly."""
+    I, J = np.indices((129, 129))
+    truth = (J > 40 + 0.3 * I) | ((abs(I - 70.5) < 1.5) & (J > 20))
+
+    def classify(ii, jj):
+        return truth[ii, jj], np.zeros(len(ii), int)
+
+    stable, walked, _, levels = refine_grid(classify, truth.shape, coarse=(9, 9))
+    np.testing.assert_array_equal(stable, truth)
+    assert len(levels) > 5  # lattice spacings 16, 8, 4, 2, 1, then verification rounds
+    assert walked[boundary_cells(truth)].all() and walked.mean() < 0.05
+
+
 @pytest.mark.slow
 def test_grid_equals_separate_calls():
     values = ((0.24, 0.28), (np.pi, np.pi + 0.05))
+    events = []
     grid = bj.basin_stability_grid(MODEL, lambda m: _Gait, ("G", "phi_h0"), values, BOX, 24,
-                                   seed=5, **RUN)
+                                   seed=5, progress=events.append, **RUN)
     assert grid.fraction.shape == (2, 2)
+    points = [e for e in events if e.get("unit") == "points"]
+    assert [(e["done"], e["total"]) for e in points] == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert f"S = {grid.fraction[1, 1]:.3f}" in points[-1]["line"]
     for i, G in enumerate(values[0]):
         for j, h0 in enumerate(values[1]):
             one = bj.basin_stability(bj.replace(MODEL, G=G, phi_h0=h0), _Gait, BOX, 24, seed=5,

@@ -3,9 +3,10 @@ uncertainty exponent.
 
 A basin's area is set by its boundary, and most cells of a fine grid lie far from it.
 `refine_basin` walks a coarse lattice of the fine grid and then, level by level (one batched
-engine call each), only the lattice points inside cells whose corners disagree (and their
-neighbours), halving the lattice spacing down to the fine grid; a cell whose corners agree is
-filled with their verdict.
+engine call each), only the lattice points inside cells whose corners disagree, halving the
+lattice spacing down to the fine grid, where no agreeing pair of lattice points around them
+gives their verdict; a cell whose corners agree is filled with their verdict. Last, it walks
+the cells beside every verdict change until each change lies between two walked cells.
 
 The boundary measures follow Daza, Wagemakers, Georgeot, Guery-Odelin & Sanjuan 2016 (Basin
 entropy: a new tool to analyze uncertainty in dynamical systems, Sci. Rep. 6:31416) and
@@ -34,11 +35,12 @@ class RefinedBasin(NamedTuple):
     """The result of `refine_basin`, per cell of the target grid: arrays [n_phi n_phid].
 
     phi: Float[n_phi] rad, phid: Float[n_phid] rad/s (the target grid's axes). stable: the
-    verdicts (walked, or filled by the corners of the coarsest cell around it that was not
-    refined). walked: Bool, the cells walked. cause: failure code (CAUSES) where walked, -1
-    elsewhere. boundary: Bool, cells whose verdict differs from a 4-neighbour's. area: stable
-    area, deg x deg/s (cells x cell size, as `Basin.area`); fraction: stable share of the cells.
-    walks: walks in all; levels: walks per level (coarse first). meta: settings and timings.
+    verdicts (walked, or inferred from the lattice points around the cell: `refine_grid`).
+    walked: Bool, the cells walked. cause: failure code (CAUSES) where walked, -1 elsewhere.
+    boundary: Bool, cells whose verdict differs from a 4-neighbour's. area: stable area,
+    deg x deg/s (cells x cell size, as `Basin.area`); fraction: stable share of the cells.
+    walks: walks in all; levels: walks per level (coarse first, verification rounds last).
+    meta: settings and timings.
     """
 
     phi: np.ndarray
@@ -83,35 +85,79 @@ def _dilate(mask):
     return np.any([p[i:i + h, j:j + w] for i in range(3) for j in range(3)], axis=0)
 
 
-def refine_grid(classify, shape, *, coarse=(16, 16), margin=1):
+def _corners(cells):
+    """Bool[h+1 w+1]: the corners of the lattice cells Bool[h w]."""
+    out = np.zeros((cells.shape[0] + 1, cells.shape[1] + 1), bool)
+    for di in (0, 1):
+        for dj in (0, 1):
+            out[di:cells.shape[0] + di, dj:cells.shape[1] + dj] |= cells
+    return out
+
+
+def _infer(stable, I, J, gi, gj):
+    """Verdicts of new lattice points (gi, gj) from the old lattice I x J around them:
+    (inferable: Bool[m], verdict: Bool[m]). A point on an old lattice line takes the verdict
+    of that line's two old points beside it where they agree; the centre of an old cell, the
+    verdict of a diagonal whose two corners agree (if both do, with the same verdict)."""
+    ki, kj = np.searchsorted(I, gi), np.searchsorted(J, gj)
+    on_i, on_j = np.isin(gi, I), np.isin(gj, J)
+    i0, i1 = I[np.maximum(ki - 1, 0)], I[np.minimum(ki, len(I) - 1)]
+    j0, j1 = J[np.maximum(kj - 1, 0)], J[np.minimum(kj, len(J) - 1)]
+    # ends along the point's line: an old row (fixed i), an old column (fixed j), or the
+    # two diagonals of the old cell whose centre it is
+    row = (stable[gi, j0], stable[gi, j1])
+    col = (stable[i0, gj], stable[i1, gj])
+    d1, d2 = (stable[i0, j0], stable[i1, j1]), (stable[i0, j1], stable[i1, j0])
+    agree1, agree2 = d1[0] == d1[1], d2[0] == d2[1]
+    centre = ~on_i & ~on_j & (agree1 | agree2) & ~(agree1 & agree2 & (d1[0] != d2[0]))
+    inferable = (on_i & ~on_j & (row[0] == row[1])) | (on_j & ~on_i & (col[0] == col[1])) | centre
+    verdict = np.where(on_i, row[0], np.where(on_j, col[0], np.where(agree1, d1[0], d2[0])))
+    return inferable, verdict
+
+
+def refine_grid(classify, shape, *, coarse=(8, 8), margin=0):
     """Adaptive refinement of a grid of outcomes: (stable, walked, cause, levels).
 
     classify(ii, jj) -> (stable: Bool[m], cause: Int[m]) of the cells (ii, jj): Int[m] of a
-    grid of `shape` cells, called once per level. The first level classifies a lattice of the
-    grid: every s-th cell along each axis and the last, s the largest power of two that gives
-    at least `coarse` lattice points along it. Each later level halves the lattice spacing
-    and classifies the new lattice points inside every cell whose corners disagree and its
-    neighbours within `margin` cells (so a boundary that one cell's corners miss is found where
-    it passes near one they see), down to spacing 1; every cell inside a lattice cell whose
-    corners agree takes their verdict. stable: Bool[shape] (walked or filled), walked:
-    Bool[shape], cause: Int[shape] (-1 where not walked), levels: cells classified per level.
+    grid of `shape` cells, called once per level.
+
+    1. The first level classifies a lattice of the grid: every s-th cell along each axis and
+       the last, s the largest power of two that gives at least `coarse` lattice points.
+    2. Each later level halves the lattice spacing inside every lattice cell whose corners
+       disagree. A new lattice point takes the verdict of the old lattice line through it
+       where that line's two old points beside it agree (`_infer`: its row, its column, or a
+       diagonal of the old cell it centres), and is classified elsewhere. The lattice cells
+       within `margin` cells of one whose corners disagree are refined too, and their new
+       points all classified (none inferred): this finds a boundary that passes near the one
+       seen but between lattice points, such as an island beside it. Every cell inside a
+       lattice cell whose corners agree (and not refined) takes their verdict. Down to
+       spacing 1.
+    3. Verification: round by round, every cell not yet classified that has a 4-neighbour of
+       another verdict is classified, until every change of verdict on the grid lies between
+       two classified cells. A wrong inference next to the boundary is found here, and the
+       boundary is followed from it.
+
+    A region that no lattice cell's corners see (smaller than the first lattice's spacing,
+    not touching a boundary that they see, nor within `margin` cells of one) is missed.
+    stable: Bool[shape] (classified or inferred), walked: Bool[shape] (classified), cause:
+    Int[shape] (-1 where not classified), levels: cells classified per level and per
+    verification round.
     """
-    margin = check_count(margin + 1, "margin + 1") - 1
     c = [check_count(k, "coarse") for k in coarse]
+    margin = check_count(margin + 1, "margin + 1") - 1
     stride = [1 << max(0, int(math.floor(math.log2(max(1, (n - 1) / max(1, k - 1))))))
               for n, k in zip(shape, c, strict=True)]
     stable = np.zeros(shape, bool)
-    known = np.zeros(shape, bool)
+    valued = np.zeros(shape, bool)  # the verdict is set: classified, inferred or filled
+    walked = np.zeros(shape, bool)
     cause = np.full(shape, -1)
     levels = []
 
     def walk(ii, jj):
-        sel = ~known[ii, jj]
-        ii, jj = ii[sel], jj[sel]
         levels.append(len(ii))
         if len(ii):
             stable[ii, jj], cause[ii, jj] = classify(ii, jj)
-            known[ii, jj] = True
+            walked[ii, jj] = valued[ii, jj] = True
 
     I, J = _lattice(shape[0], stride[0]), _lattice(shape[1], stride[1])
     walk(*(a.ravel() for a in np.meshgrid(I, J, indexing="ij")))
@@ -119,13 +165,15 @@ def refine_grid(classify, shape, *, coarse=(16, 16), margin=1):
     while True:
         v = stable[np.ix_(I, J)]
         corners = np.stack([v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]])
-        refine = active & (corners.min(0) != corners.max(0))
+        disagree = active & (corners.min(0) != corners.max(0))
+        refine = disagree
         for _ in range(margin):
             refine = _dilate(refine)
         refine &= active
         for a, b in zip(*np.nonzero(active & ~refine), strict=True):  # uniform: fill
             cell = (slice(I[a], I[a + 1] + 1), slice(J[b], J[b + 1] + 1))
-            stable[cell] = np.where(known[cell], stable[cell], v[a, b])
+            stable[cell] = np.where(valued[cell], stable[cell], v[a, b])
+            valued[cell] = True
         if stride == [1, 1] or not refine.any():
             break
         stride = [max(1, s // 2) for s in stride]
@@ -133,14 +181,21 @@ def refine_grid(classify, shape, *, coarse=(16, 16), margin=1):
         pa = np.searchsorted(I, I2[:-1], side="right") - 1  # parent cell of each new cell
         pb = np.searchsorted(J, J2[:-1], side="right") - 1
         active = refine[np.ix_(pa, pb)]
-        corner = np.zeros((len(I2), len(J2)), bool)  # the lattice points of refined cells
-        for di in (0, 1):
-            for dj in (0, 1):
-                corner[di:len(I2) - 1 + di, dj:len(J2) - 1 + dj] |= active
+        corner = _corners(active)  # the lattice points of refined cells
+        ring = _corners((refine & ~disagree)[np.ix_(pa, pb)])  # those classified regardless
         ii, jj = np.nonzero(corner)
-        walk(I2[ii], J2[jj])
+        gi, gj, ring = I2[ii], J2[jj], ring[ii, jj]
+        new = ~walked[gi, gj] & (ring | ~valued[gi, gj])
+        gi, gj, ring = gi[new], gj[new], ring[new]
+        inferable, verdict = _infer(stable, I, J, gi, gj)
+        inferable &= ~ring
+        stable[gi[inferable], gj[inferable]] = verdict[inferable]
+        valued[gi[inferable], gj[inferable]] = True
+        walk(gi[~inferable], gj[~inferable])
         I, J = I2, J2
-    return stable, known, cause, tuple(levels)
+    while (need := boundary_cells(stable) & ~walked).any():  # verification
+        walk(*np.nonzero(need))
+    return stable, walked, cause, tuple(levels)
 
 
 def boundary_cells(stable):
@@ -156,12 +211,12 @@ def boundary_cells(stable):
     return out
 
 
-def refine_basin(model, gait, phi_range, phid_range, *, coarse=(16, 16), target=(601, 611),
-                 rule="settled", steps=50, margin=1, chunk_size=4096, progress=False
+def refine_basin(model, gait, phi_range, phid_range, *, coarse=(8, 8), target=(601, 611),
+                 rule="settled", steps=50, margin=0, chunk_size=4096, progress=False
                  ) -> RefinedBasin:
     """The basin of `gait` (None: `find_gait(model)`) over the target grid of
     phi_range x phid_range (rad, rad/s; starts as `basin`), walking only near its boundary
-    (`refine_grid`: coarse, margin; one engine call per level).
+    (`refine_grid`: coarse, margin; one engine call per level and verification round).
 
     target: (cells along phi, cells along phid) as ints (np.linspace over the ranges; the
     default is the fine grid, `constants.fine_grid`) or spacings (rad, rad/s) as floats.

@@ -21,6 +21,7 @@ import numpy as np
 from btslip_jax.analysis.basin import model_meta, sweep_states
 from btslip_jax.analysis.perturb import rotate_trunk
 from btslip_jax.constants import check_rule
+from btslip_jax.simulation.progress import emit
 
 SECTION = ("xd", "y", "yd", "phi", "phid")
 """The section state's components (m/s, m, m/s, rad, rad/s), the names of a five-box."""
@@ -265,7 +266,8 @@ def basin_stability_grid(model, gaits, params, values, box, n, *, seed=0, rule="
     None). Every point walks the same draws (seed) through the same compiled engine
     (the parameters are traced arrays of `make_params`; one compilation for the grid), one
     engine call per point (the engine shares one model per call). chunk_size: default the
-    chunk of n cells (`chunk_for`), the same for every point. Returns a `StabilityGrid`.
+    chunk of n cells (`chunk_for`), the same for every point. progress: as `sweep_states`'s,
+    and one event per point (its S and interval). Returns a `StabilityGrid`.
     """
     from btslip_jax.mechanics.model import replace
     from btslip_jax.simulation.engine import chunk_for
@@ -282,15 +284,22 @@ def basin_stability_grid(model, gaits, params, values, box, n, *, seed=0, rule="
         for j, b in enumerate(vb):
             m = replace(model, **{params[0]: float(a), params[1]: float(b)})
             g = gaits(m) if callable(gaits) else gaits[i][j]
-            if g is None:
-                row.append(None)
-                continue
-            r = basin_stability(m, g, box, n, seed=seed, rule=rule, steps=steps,
-                                sampler=sampler, chunk_size=chunk, progress=progress)
-            times.append({"point": [float(a), float(b)],
-                          "compile_s": r.meta["sweep"]["compile_s"],
-                          "run_s": r.meta["sweep"]["run_s"]})
+            r = None if g is None else basin_stability(
+                m, g, box, n, seed=seed, rule=rule, steps=steps, sampler=sampler,
+                chunk_size=chunk, progress=progress)
             row.append(r)
+            k = i * len(vb) + j + 1
+            emit(progress, {"label": "stability grid", "done": k, "total": va.size * vb.size,
+                            "unit": "points",
+                            "line": f"[stability grid] point {k}/{va.size * vb.size}: "
+                                    f"{params[0]} = {a:.4g}, {params[1]} = {b:.4g}: " + (
+                                        "no gait" if r is None else
+                                        f"S = {r.fraction:.3f} [{r.interval[0]:.3f}, "
+                                        f"{r.interval[1]:.3f}]")})
+            if r is not None:
+                times.append({"point": [float(a), float(b)],
+                              "compile_s": r.meta["sweep"]["compile_s"],
+                              "run_s": r.meta["sweep"]["run_s"]})
         points.append(row)
     grid = lambda f: np.array([[math.nan if r is None else f(r) for r in row]  # noqa: E731
                                for row in points])

@@ -17,6 +17,7 @@ from btslip_jax.app.arguments import (
     add_model_args,
     finite_float,
     make_model,
+    nonnegative_int,
     positive_float,
     positive_int,
     trunk_angle_deg,
@@ -215,6 +216,9 @@ def add_basin_args(p):
     p.add_argument("--refine", action="store_true",
                    help="walk only near the boundary (adaptive refinement, refine_basin; "
                         "docs/stability.md): the same grid, a fraction of the walks")
+    p.add_argument("--margin", type=nonnegative_int, default=0, metavar="K",
+                   help="with --refine: also walk every new lattice point within K lattice "
+                        "cells of the boundary seen (finds islands beside it; default 0)")
     add_cluster_args(p)
 
 

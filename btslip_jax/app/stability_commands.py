@@ -204,8 +204,9 @@ def cmd_basin_refine(args):
     cells = len(phi) * len(phid)
     t0 = time.perf_counter()
     r = refine_basin(model, ctx.gait(args.model), (phi[0], phi[-1]), (phid[0], phid[-1]),
-                     target=(len(phi), len(phid)), rule=args.rule, steps=args.steps,
-                     chunk_size=args.chunk or chunk_for(cells), progress=args.progress)
+                     target=(len(phi), len(phid)), margin=args.margin, rule=args.rule,
+                     steps=args.steps, chunk_size=args.chunk or chunk_for(cells),
+                     progress=args.progress)
     result = {"model": args.model, "grid": args.grid, "refine": True, "cells": cells,
               "stable_cells": int(r.stable.sum()), "area": r.area, "fraction": r.fraction,
               "walks": r.walks, "walk_share": r.walks / cells,
