@@ -13,7 +13,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from btslip_jax.constants import Cause
-from btslip_jax.simulation import rk, verdict
+from btslip_jax.simulation import rk, trees, verdict
 from btslip_jax.simulation.dynamics import start_of_step
 from btslip_jax.simulation.lane import (
     Config,
@@ -161,8 +161,8 @@ def _advance(dev: Device, v):
     t1 = ln.t + tr.h
     timeout = acc & (t1 >= (ln.t_phase + model.max_phase_time) * (1 - 1e-12))
     new = ln._replace(
-        y=_where(acc, tr.att.y1, ln.y),
-        f=_where(acc, tr.att.f1, ln.f) if method.fsal else ln.f,
+        y=trees.where(acc, tr.att.y1, ln.y),
+        f=trees.where(acc, tr.att.f1, ln.f) if method.fsal else ln.f,
         t=jnp.where(acc, t1, ln.t), g=jnp.where(acc, tr.g1, ln.g),
         m=jnp.where(acc, tr.m1, ln.m), h=jnp.where(event, ln.h, tr.h * tr.factor),
         tries=ln.tries + 1,
@@ -259,9 +259,6 @@ def _row_of(proto: Lane, field):
     before = proto[: Lane._fields.index(field)]
     return sum(int(np.prod(np.shape(a))) for a in jax.tree.leaves(before))
 
-
-def _where(mask, a, b):
-    return jax.tree.map(lambda x, y: jnp.where(mask, x, y), a, b)
 
 
 def _proto(model, S):

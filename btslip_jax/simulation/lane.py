@@ -10,7 +10,7 @@ import jax.numpy as jnp
 
 from btslip_jax.constants import Cause
 from btslip_jax.mechanics.legs import leg
-from btslip_jax.simulation import rk, verdict
+from btslip_jax.simulation import rk, trees, verdict
 from btslip_jax.simulation.dynamics import (
     Phase,
     start_of_step,
@@ -126,8 +126,7 @@ def _begin_step(model, ln: Lane, S, clock) -> Lane:
     foot = (zero, swing_foot_x(body, q))
     cause = entry_cause(SINGLE_A, body, q, Phase(ctrl, foot, contact(SINGLE_A), td))
     now = touches_down_at_once(body, q)
-    foot, td = jax.tree.map(lambda a, b: jnp.where(now, a, b),
-                            touchdown(body, ctrl, q, zero, foot, td, clock), (foot, td))
+    foot, td = trees.where(now, touchdown(body, ctrl, q, zero, foot, td, clock), (foot, td))
     return ln._replace(y=(q, z), t=zero, t_phase=zero, phase=jnp.where(now, DOUBLE, SINGLE_A),
                        foot=foot, td=td, U=U, tries=jnp.zeros_like(ln.tries), S=S, clock=clock,
                        cause=cause)
@@ -208,12 +207,11 @@ def at_event(model, method, cfg: Config, ln: Lane, tr: Trial, target, tol) -> La
     section = _begin_step(model, walked, S, clock)
     section = section._replace(cause=jnp.where(walked.n < cfg.steps, section.cause, Cause.none))
 
-    new = jax.tree.map(lambda a, b, c: jnp.where(p == SINGLE_A, a, jnp.where(p == DOUBLE, b, c)),
-                       down, takeoff, section)
+    new = trees.where(p == SINGLE_A, down, trees.where(p == DOUBLE, takeoff, section))
     new = _conditions(model, method, new)
     # a phase that failed keeps its last section (S, n) and reports the cause; a failure on
     # entering the next phase is reported from there
     failed = event_cause(by_fail, body, q, ph, p)
-    new = jax.tree.map(lambda a, b: jnp.where(failed != Cause.none, a, b), ln, new)
+    new = trees.where(failed != Cause.none, ln, new)
     cause = jnp.where(failed != Cause.none, failed, new.cause)
     return new._replace(cause=cause, waits=ln.waits - 1)  # this event found its slot

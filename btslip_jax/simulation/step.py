@@ -22,6 +22,7 @@ import numpy as np
 import optimistix as optx
 
 from btslip_jax.constants import CAUSES, Cause
+from btslip_jax.simulation import trees
 from btslip_jax.simulation.dynamics import (
     Phase,
     start_of_step,
@@ -116,7 +117,7 @@ def solve_phase(model, p, y0, t0, ph: Phase, skip, samples=0):
                                                   jnp.where(ok, Cause.timeout, Cause.solver)))
     bad = cause != Cause.none
     t_end = jnp.where(bad, t0, sol.ts[-1])
-    y_end = jax.tree.map(lambda a, b: jnp.where(bad, a, b), y0, y_end)
+    y_end = trees.where(bad, y0, y_end)
     parts = sample_phase(body, sol, t0, t_end, y_end, ph, samples) if samples else None
     return PhaseResult(t_end, y_end, cause, parts)
 
@@ -182,9 +183,8 @@ def step(model, S, U=None, clock=None, push=None, alive=True, samples=0):
         # the reset at touchdown (the end of phase 0): the new foot, the push
         q1 = r.y[0]
         down = p == SINGLE_A
-        foot, td = jax.tree.map(lambda a, b: jnp.where(down, a, b),
-                                touchdown(body, ctrl, q1, r.t, c.foot, c.td, clock),
-                                (c.foot, c.td))
+        foot, td = trees.where(down, touchdown(body, ctrl, q1, r.t, c.foot, c.td, clock),
+                               (c.foot, c.td))
         q1 = q1._replace(phid=jnp.where(down & ~jnp.isnan(push), push, q1.phid))
         nxt = _Between((q1,) + tuple(r.y[1:]), r.t, foot, td, cause)
         return nxt, (r.t, r.samples)

@@ -5,6 +5,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from btslip_jax.simulation import trees
 from btslip_jax.simulation.dynamics import forces
 
 
@@ -42,8 +43,7 @@ def sample_phase(body, sol, t0, t_end, y_end, ph, n):
     (t, q, grf, tau, phi_h, power, contact, foot, z) in the step's frame, legs a, b."""
     ts = jnp.linspace(t0, t_end, n)
     moved = t_end > t0
-    ys = jax.vmap(lambda t: jax.tree.map(lambda a, b: jnp.where(moved, a, b),
-                                         sol.evaluate(t), y_end))(ts)
+    ys = jax.vmap(lambda t: trees.where(moved, sol.evaluate(t), y_end))(ts)
 
     def at(t, y):
         q, z, _ = y
