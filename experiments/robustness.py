@@ -1,20 +1,22 @@
 """Basin stability over a grid of two parameters in one compilation (issue 23, item 5).
 
     python experiments/robustness.py [--model nmf] [--params HAM_G RF_G] [--size 8]
-                                     [--span 0.2] [--n 2000] [--seed 0]
+                                     [--span 0.2] [--n 2000] [--seed 0] [--name NAME]
 
 Each parameter takes `size` values evenly from (1 - span) to (1 + span) times its default;
-every grid point finds its own gait (`find_gait`, seeded by the default gait, else from its
-warm-up walk; a point without one is left out) and walks the
-same n starts (seed) uniform in the paper's (phi, phid) box relative to it (the trunk rotated
-about the hip, Fig. 8; 50 steps, rule settled) through one compiled engine
-(`bj.basin_stability_grid`). Writes experiments/results/robustness_<model>.json (S, its
-Wilson 95 % interval, per-point gait speed and timings) and robustness_<model>.png (the heat
-map with the intervals).
+every grid point finds its own gait (`find_gait` by natural continuation: seeded by the gaits
+of the nearest points already found, else the default gait, else its warm-up walk; a point
+without one is left out) and walks the same n starts (seed) uniform in the paper's
+(phi, phid) box relative to it (the trunk rotated about the hip, Fig. 8; 50 steps, rule
+settled) through one compiled engine (`bj.basin_stability_grid`). Writes
+experiments/results/NAME.json (S, its Wilson 95 % interval, per-point gait speed, the reason
+each point without a gait has none, and timings) and NAME.png (the heat map with the
+intervals); NAME is robustness_<model> by default.
 """
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -24,12 +26,20 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
 
 
+def point_line(ev):
+    """Progress: one line per grid point on stderr (not the sweeps' chunk lines)."""
+    if "cells_done" not in ev:
+        print(ev["line"], file=sys.stderr, flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="nmf", choices=("fmch", "nmf"))
     ap.add_argument("--params", nargs=2, default=["HAM_G", "RF_G"])
     ap.add_argument("--size", type=int, default=8)
     ap.add_argument("--span", type=float, default=0.2)
+    ap.add_argument("--name", default=None,
+                    help="file name of the results (default robustness_<model>)")
     ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -44,24 +54,32 @@ def main():
     defaults = bj.parameters(model)
     values = [defaults[p] * np.linspace(1 - args.span, 1 + args.span, args.size)
               for p in args.params]
-    gaits = {}
+    gaits = {}  # grid index (i, j) -> Gait, or the reason none was found
 
     def gait(m):
-        key = tuple(bj.parameters(m)[p] for p in args.params)
-        for seed in (g0.S, None):  # the default gait, else find_gait's warm-up walk
+        """Natural continuation over the grid: the gait at a point is found by Newton from
+        the gaits already found at the nearest points (the grid is walked row by row, so a
+        neighbour is found first), else from the default gait, else from find_gait's
+        warm-up walk."""
+        at = bj.parameters(m)
+        i, j = (int(np.argmin(abs(v - at[p]))) for v, p in zip(values, args.params,
+                                                              strict=True))
+        found = sorted(((abs(a - i) + abs(b - j), g.S) for (a, b), g in gaits.items()
+                        if not isinstance(g, str)), key=lambda t: t[0])
+        for seed in [S for _, S in found[:2]] + [g0.S, None]:
             try:
-                gaits[key] = bj.find_gait(m, g0.speed, S0=seed)
-                return gaits[key]
-            except RuntimeError as err:  # no gait at this point: left out
-                gaits[key] = str(err)
+                gaits[i, j] = bj.find_gait(m, g0.speed, S0=seed)
+                return gaits[i, j]
+            except RuntimeError as err:  # no gait from this seed
+                gaits[i, j] = str(err)
         return None
 
     box = {"phi": (60 * DEG, 120 * DEG), "phid": (-200 * DEG, 150 * DEG)}
     t0 = time.perf_counter()
     grid = bj.basin_stability_grid(model, gait, tuple(args.params), values, box, args.n,
-                                   seed=args.seed)
+                                   seed=args.seed, progress=point_line)
     wall = time.perf_counter() - t0
-    name = f"robustness_{args.model}"
+    name = args.name or f"robustness_{args.model}"
     out = {"model": args.model, "params": args.params, "values": [v.tolist() for v in values],
            "n": args.n, "seed": args.seed, "box_deg": [[60, 120], [-200, 150]],
            "fraction": grid.fraction.tolist(), "lo": grid.lo.tolist(), "hi": grid.hi.tolist(),

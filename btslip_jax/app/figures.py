@@ -424,13 +424,16 @@ def stability_grid_figure(grid, path):
     plt = _plt()
     fig, a = plt.subplots(figsize=(1.1 * len(grid.values[1]) + 2.5,
                                    0.8 * len(grid.values[0]) + 1.8))
-    im = a.imshow(grid.fraction, origin="lower", cmap="viridis", vmin=0, vmax=1, aspect="auto")
+    top = float(np.nanmax(grid.hi)) if np.isfinite(grid.hi).any() else 1.0
+    top = min(1.0, max(0.05, top))  # the colour scale spans 0 to the largest upper bound
+    im = a.imshow(grid.fraction, origin="lower", cmap="viridis", vmin=0, vmax=top,
+                  aspect="auto")
     for i in range(grid.fraction.shape[0]):
         for j in range(grid.fraction.shape[1]):
             label = "no gait" if np.isnan(grid.fraction[i, j]) else (
-                f"{grid.fraction[i, j]:.2f}\n[{grid.lo[i, j]:.2f}, {grid.hi[i, j]:.2f}]")
+                f"{grid.fraction[i, j]:.3f}\n[{grid.lo[i, j]:.3f}, {grid.hi[i, j]:.3f}]")
             a.text(j, i, label, ha="center", va="center", fontsize=6,
-                   color="w" if grid.fraction[i, j] < 0.6 else "k")
+                   color="w" if grid.fraction[i, j] < 0.6 * top else "k")
     a.set_xticks(range(len(grid.values[1])), [f"{v:.3g}" for v in grid.values[1]], fontsize=7)
     a.set_yticks(range(len(grid.values[0])), [f"{v:.3g}" for v in grid.values[0]], fontsize=7)
     a.set_xlabel(grid.params[1])
