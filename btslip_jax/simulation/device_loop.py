@@ -260,7 +260,6 @@ def _row_of(proto: Lane, field):
     return sum(int(np.prod(np.shape(a))) for a in jax.tree.leaves(before))
 
 
-
 def _proto(model, S):
     """A lane with every field of the right type (values overwritten by `fresh`)."""
     U = step_gains(model, S)
