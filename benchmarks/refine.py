@@ -7,8 +7,9 @@ fmch: the fine grid (601 x 611 cells over the paper's box, rule settled, 50 step
 full by `bj.basin` and by refinement to the same cells; nmf: the paper's grid (61 x 62). Both
 use one compiled engine (chunks of 4096 cells, compiled by a warm-up call first, so neither
 timing includes the compilation; a full grid's sweep has its compile time subtracted). The
-full grid's basin is saved in out/refine_<model>_full.npz/.json (git-ignored; 9 MB for the
-fine grid) and reused by later runs (--rerun to walk it again).
+full grid's basin is saved in out/refine_<model>_full_<code>.npz/.json (git-ignored; 9 MB for
+the fine grid; <code> the package's code hash, `cache.code_hash`) and reused by later runs of
+the same code (--rerun to walk it again).
 Prints and saves benchmarks/results/refine_<model>.json: area, walks and wall time of the full
 grid and of a refinement for each margin, the relative area error, the walk and time ratios,
 and the cells where the two differ; refine_<model>_margin<k>.png draws each refinement.
@@ -34,6 +35,7 @@ def grid(name):
 
 def run(name, args):
     import btslip_jax as bj
+    from btslip_jax import cache
     from btslip_jax.analysis.basin import load_basin, save_basin, versions
 
     model = bj.fmch() if name == "fmch" else bj.nmf()
@@ -42,7 +44,8 @@ def run(name, args):
     t0 = time.perf_counter()
     bj.sweep_states(model, np.tile(gait.S, (4, 1)), 50, chunk_size=CHUNK, progress=False)
     compile_s = time.perf_counter() - t0
-    full_path = ROOT / "out" / f"refine_{name}_full"
+    # keyed by the package's code: a full grid walked by other code is walked again
+    full_path = ROOT / "out" / f"refine_{name}_full_{cache.code_hash()[:12]}"
     if full_path.with_suffix(".npz").exists() and not args.rerun:
         full = load_basin(full_path)
     else:

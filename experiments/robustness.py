@@ -81,7 +81,8 @@ def main():
     wall = time.perf_counter() - t0
     name = args.name or f"robustness_{args.model}"
     out = {"model": args.model, "params": args.params, "values": [v.tolist() for v in values],
-           "n": args.n, "seed": args.seed, "box_deg": [[60, 120], [-200, 150]],
+           "n": args.n, "seed": args.seed,
+           "box_deg": [[lo / DEG, hi / DEG] for lo, hi in box.values()],
            "fraction": grid.fraction.tolist(), "lo": grid.lo.tolist(), "hi": grid.hi.tolist(),
            "stderr": grid.stderr.tolist(),
            "gait_speed": [[None if r is None else r.meta["gait_speed"] for r in row]

@@ -278,7 +278,7 @@ def basin_stability_grid(model, gaits, params, values, box, n, *, seed=0, rule="
     box, n = _prepare(box, n, rule, sampler)
     va, vb = (np.atleast_1d(np.asarray(v, float)) for v in values)
     chunk = chunk_for(n) if chunk_size is None else chunk_size
-    points, times = [], []
+    points, times, total = [], [], va.size * vb.size
     for i, a in enumerate(va):
         row = []
         for j, b in enumerate(vb):
@@ -289,9 +289,9 @@ def basin_stability_grid(model, gaits, params, values, box, n, *, seed=0, rule="
                 chunk_size=chunk, progress=progress)
             row.append(r)
             k = i * len(vb) + j + 1
-            emit(progress, {"label": "stability grid", "done": k, "total": va.size * vb.size,
+            emit(progress, {"label": "stability grid", "done": k, "total": total,
                             "unit": "points",
-                            "line": f"[stability grid] point {k}/{va.size * vb.size}: "
+                            "line": f"[stability grid] point {k}/{total}: "
                                     f"{params[0]} = {a:.4g}, {params[1]} = {b:.4g}: " + (
                                         "no gait" if r is None else
                                         f"S = {r.fraction:.3f} [{r.interval[0]:.3f}, "
