@@ -143,6 +143,6 @@ def interpolant_root(fx, x, w, iterations=12):
     change = jnp.sign(fx[:-1]) != jnp.sign(fx[1:])
     i = jnp.argmax(change)
     br = new_bracket(x[i], fx[i], x[i + 1], fx[i + 1])
-    for _ in range(iterations):
-        br = illinois_update(br, barycentric(br.x, x, w, fx))
+    br = jax.lax.fori_loop(0, iterations,
+                           lambda _, br: illinois_update(br, barycentric(br.x, x, w, fx)), br)
     return br.x
