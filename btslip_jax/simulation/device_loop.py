@@ -193,7 +193,8 @@ def _refill(dev: Device, s: LoopState, R) -> LoopState:
 
 def body(dev: Device, s: LoopState, K, R) -> LoopState:
     """One iteration: every lane one trial step, up to K events located and reset, the
-    finished lanes' results written, up to R new walks started."""
+    finished lanes' results written, up to R new walks started (R = 0: the queue is empty,
+    and no refill is compiled)."""
     L = s.lanes.shape[1]
     stepped, event, trials = _lanewise(lambda v: _advance(dev, v), s.lanes, out_axes=(1, 0, 1))
     idx, _ = _slots(event, K)
@@ -202,10 +203,11 @@ def body(dev: Device, s: LoopState, K, R) -> LoopState:
     lanes = stepped.at[:, idx].set(located, mode="drop")
     out, lanes = _finish(dev, lanes, s.out, s.it)
     s = LoopState(lanes, s.nxt, out, s.it)
-    left = dev.S0.shape[0] - s.nxt
-    idle = jnp.sum(_cells(dev, lanes) < 0)
-    s = jax.lax.cond((left > 0) & (idle >= jnp.minimum(R, left)),
-                     lambda s: _refill(dev, s, R), lambda s: s, s)
+    if R:
+        left = dev.S0.shape[0] - s.nxt
+        idle = jnp.sum(_cells(dev, lanes) < 0)
+        s = jax.lax.cond((left > 0) & (idle >= jnp.minimum(R, left)),
+                         lambda s: _refill(dev, s, R), lambda s: s, s)
     return LoopState(s.lanes, s.nxt, s.out, s.it + 1)
 
 
@@ -249,7 +251,7 @@ def run_device(model, cfg: Config, S0, clock0, rule, window, target, band):
     if L_tail < L:  # the last walks in a loop of fewer lanes, whose iterations cost less
         s = jax.lax.while_loop(lambda s: cond(dev, s, L_tail), lambda s: body(dev, s, K, R), s)
         s = _narrow(dev, s, L_tail)
-        K = max(K // TAIL_SHRINK, 1)
+        K, R = max(K // TAIL_SHRINK, 1), 0  # the queue is empty
     s = jax.lax.while_loop(lambda s: cond(dev, s, None), lambda s: body(dev, s, K, R), s)
     return _lanewise(dev.out.unpack, s.out, out_axes=0)
 
