@@ -13,7 +13,9 @@ the same failure cause on every one of them. The parent also runs the scipy walk
 cores (a multiprocessing pool) and, for FMCH, the compiled DOPRI5 loop of ../shared/bench
 (`numba_walker.walk_batch`, imported by path: a comparison tool, not part of the package) on
 every cell, warm, on as many threads as each device count; without ../shared/bench (a clone of
-the repository alone) or numba, that part is skipped. Rates count walking steps (completed
+the repository alone) or numba, that part is skipped. Where the engine and the loop walk different step
+counts, the scipy walker at rtol 1e-9 (DOP853) walks a sample of those cells as the referee
+(`REFEREE`). Rates count walking steps (completed
 steps only) per second of wall time.
 
 Prints the rates, then the ratios like for like (the engine on d devices against a baseline
@@ -36,6 +38,7 @@ import resource
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -187,13 +190,35 @@ def run_child(args, model, devices, gait, pick):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def compare_loop(runs, loop):
+REFEREE = {"method": "DOP853", "rtol": 1e-9, "atol": 1e-11, "cells": 12}
+"""The lean scipy walker at a tight tolerance, run on a sample of the cells where the engine
+and the compiled loop walk different step counts, to say which of the two is right there."""
+
+
+def compare_loop(runs, loop, S0):
     """Cells on which the engine (FMCH, each device count) walks as many steps as the
     compiled loop, added to the loop's dict (its touchdown convention differs slightly:
-    falling cells can differ by a step, ../shared/bench/README.md)."""
+    falling cells can differ by a step, ../shared/bench/README.md). On up to
+    REFEREE["cells"] of the cells where the first FMCH run and the loop differ (evenly
+    spaced), the scipy walker at REFEREE's tolerance referees: how many agree with each."""
+    import scipy_walker
+
     ref = np.asarray(loop.pop("cell_steps"))
+    fmch = [r for r in runs if r["model"] == "fmch"]
     loop["same_steps_as_engine"] = {r["devices"]: int((np.asarray(r["cell_steps"]) == ref).sum())
-                                    for r in runs if r["model"] == "fmch"}
+                                    for r in fmch}
+    engine = np.asarray(fmch[0]["cell_steps"])
+    differ = np.flatnonzero(engine != ref)
+    sample = differ[np.unique(np.linspace(0, len(differ) - 1, REFEREE["cells"]).astype(int))] \
+        if len(differ) else differ
+    tight = np.array([scipy_walker.walk(S0[i], STEPS, "fmch", rtol=REFEREE["rtol"],
+                                        atol=REFEREE["atol"], method=REFEREE["method"])[0]
+                      for i in sample], int)
+    loop["referee"] = {**REFEREE, "cells": len(sample),
+                       "steps_differ_by": dict(sorted(Counter(
+                           (engine[differ] - ref[differ]).tolist()).items())),
+                       "agree_with_engine": int((tight == engine[sample]).sum()),
+                       "agree_with_loop": int((tight == ref[sample]).sum())}
 
 
 def ratio(what, devices, engine, figure, baseline, base_figure, unit="walking steps/s",
@@ -251,9 +276,12 @@ def print_rates(args, runs, loop, cores):
         rates = ", ".join(f"{n} thread(s) {v:,.0f} steps/s" for n, v in loop["threads"].items())
         same = ", ".join(f"{k} device(s) {v}/{loop['cells']}"
                          for k, v in loop["same_steps_as_engine"].items())
+        ref = loop["referee"]
         print(f"compiled loop (numba DOPRI5, FMCH, {loop['cells']} cells, "
               f"{loop['walking_steps']} walking steps): {rates}; same steps per cell as the "
-              f"engine on {same}")
+              f"engine on {same}; where they differ, scipy {ref['method']} at rtol "
+              f"{ref['rtol']:g} agrees with the engine on {ref['agree_with_engine']} and with "
+              f"the loop on {ref['agree_with_loop']} of {ref['cells']} cells")
 
 
 def print_ratios(rows):
@@ -299,14 +327,14 @@ def main():
         S0 = starts(model, g.S, phi, phid)
         pools[m], _ = scipy_rate(S0[pick], m, args.rtol, args.rtol / 100, processes=cores)
         if m == "fmch":
-            loop = compiled_loop(S0, args.rtol, args.rtol / 100, devices)
+            loop, S0_fmch = compiled_loop(S0, args.rtol, args.rtol / 100, devices), S0
         for d in devices:
             res = run_child(args, m, d, gait, pick)
             res["scipy_all_cores"] = {"processes": cores, "walking_steps_per_s": pools[m]}
             runs.append(res)
     load["end"] = os.getloadavg()
     if loop:
-        compare_loop(runs, loop)
+        compare_loop(runs, loop, S0_fmch)
     for r in runs:
         del r["cell_steps"]
     rows = ratios(runs, pools, loop, cores)
