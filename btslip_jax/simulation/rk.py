@@ -95,12 +95,12 @@ def method_for(z) -> Method:
 
 
 class Attempt(NamedTuple):
-    """One trial step: y1, the scaled error norm, the stage derivatives k (each leaf
-    Float[s ...], stage first; for the dense output) and f(t1, y1) if the method is FSAL."""
+    """One trial step: y1, the scaled error norm, the stage derivatives k (for the dense
+    output) and f(t1, y1) if the method is FSAL."""
 
     y1: tuple
     err: jnp.ndarray
-    k: tuple
+    k: list
     f1: tuple | None
 
 
@@ -108,38 +108,32 @@ def attempt(method: Method, f, solve, t, y0, f0, h, rtol, atol) -> Attempt:
     """Trial step of size h from (t, y0 = (q, z)) with f0 = f(t, y0).
 
     f(t, (q, z)) -> (dq, dz); solve(t, Q, Z_star, dt) -> Z, the neural state with
-    Z = Z_star + dt dz(t, Q, Z) (used by implicit methods only). The stages are one
-    `lax.fori_loop`, so that the vector field is traced and compiled once, not once per
-    stage (docs/engine.md, "Compile time")."""
+    Z = Z_star + dt dz(t, Q, Z) (used by implicit methods only)."""
     m = method
-    s = len(m.b)
-    a_E, c = jnp.asarray(m.a_E), jnp.asarray(m.c)
-    a_Z = a_E if m.a_I is None else jnp.asarray(m.a_I)
-
-    def stage(i, k):
-        ti = t + c[i] * h
-        Q = _combine(y0[0], h, a_E[i], k[0])
-        Z = _combine(y0[1], h, a_Z[i], k[1])
-        if m.a_I is not None:
-            Z = solve(ti, Q, Z, h * m.gamma)
-        return jax.tree.map(lambda kk, ki: kk.at[i].set(ki), k, f(ti, (Q, Z)))
-
-    k0 = jax.tree.map(lambda d: jnp.zeros((s,) + jnp.shape(d), jnp.result_type(d)).at[0].set(d),
-                      f0)
-    k = jax.lax.fori_loop(1, s, stage, k0)
-    y1 = _combine(y0, h, m.b, k)
-    err = error_norm(_combine(jax.tree.map(jnp.zeros_like, y0), h, m.b_err, k), y0, y1,
+    ks = [f0]
+    for i in range(1, len(m.b)):
+        ti = t + m.c[i] * h
+        Q = _combine(y0[0], h, m.a_E[i, :i], [k[0] for k in ks])
+        if m.a_I is None:
+            Z = _combine(y0[1], h, m.a_E[i, :i], [k[1] for k in ks])
+        else:
+            Z = solve(ti, Q, _combine(y0[1], h, m.a_I[i, :i], [k[1] for k in ks]),
+                      h * m.gamma)
+        ks.append(f(ti, (Q, Z)))
+    y1 = _combine(y0, h, m.b, ks)
+    err = error_norm(_combine(jax.tree.map(jnp.zeros_like, y0), h, m.b_err, ks), y0, y1,
                      rtol, atol)
-    return Attempt(y1, err, k, jax.tree.map(lambda kk: kk[-1], k) if m.fsal else None)
+    return Attempt(y1, err, ks, ks[-1] if m.fsal else None)
 
 
-def _combine(y0, h, coeffs, k):
-    """y0 + h sum_j coeffs_j k_j over pytrees (coeffs: Float[s]; k: leaves Float[s ...])."""
-    def one(y, kk):
-        w = jnp.reshape(jnp.asarray(coeffs, kk.dtype), (-1,) + (1,) * (kk.ndim - 1))
-        return y + h * jnp.sum(w * kk, axis=0)
-
-    return jax.tree.map(one, y0, k)
+def _combine(y0, h, coeffs, ks):
+    """y0 + h sum_j coeffs_j k_j over pytrees (zero coefficients skipped)."""
+    idx = [j for j in range(len(coeffs)) if float(coeffs[j]) != 0.0]
+    if not idx:
+        return y0
+    return jax.tree.map(lambda y, *kk: y + h * sum(float(coeffs[j]) * kj for j, kj in
+                                                   zip(idx, kk, strict=True)),
+                        y0, *[ks[j] for j in idx])
 
 
 def error_norm(err, y0, y1, rtol, atol):
@@ -160,5 +154,7 @@ def step_factor(err, accepted):
 
 
 def dense(method: Method, y0, k, h, theta):
-    """y(t0 + theta h) from the step's dense output (theta in [0, 1]; k as in `Attempt`)."""
-    return _combine(y0, h, method.dense(theta), k)
+    """y(t0 + theta h) from the step's dense output (theta in [0, 1])."""
+    w = method.dense(theta)
+    return jax.tree.map(lambda y, *kk: y + h * sum(w[j] * kj for j, kj in enumerate(kk)),
+                        y0, *k)
