@@ -13,9 +13,9 @@ the same failure cause on every one of them. The parent also runs the scipy walk
 cores (a multiprocessing pool) and, for FMCH, the compiled DOPRI5 loop of ../shared/bench
 (`numba_walker.walk_batch`, imported by path: a comparison tool, not part of the package) on
 every cell, warm, on as many threads as each device count; without ../shared/bench (a clone of
-the repository alone) or numba, that part is skipped. Where the engine and the loop walk different step
-counts, the scipy walker at rtol 1e-9 (DOP853) walks a sample of those cells as the referee
-(`REFEREE`). Rates count walking steps (completed
+the repository alone) or numba, that part is skipped. Where the engine and the loop walk
+different step counts, the scipy walker at rtol 1e-9 (DOP853) walks a sample of those cells
+as the referee (`REFEREE`). Rates count walking steps (completed
 steps only) per second of wall time.
 
 Prints the rates, then the ratios like for like (the engine on d devices against a baseline
