@@ -5,18 +5,20 @@
                                [--scipy-cells 60] [--devices 1 2] [--note TEXT]
                                [--out benchmarks/results]
 
-For each model and device count, one process (started with that many JAX CPU devices) runs
-the basin sweep twice (the first call compiles; the second, warm call is the figure) and then
-the lean scipy walker (`benchmarks/scipy_walker.py`, one process, RK45 for FMCH, LSODA for nmF)
-on a random subset of the same cells, and checks that both walk the same number of steps with
-the same failure cause on every one of them. The parent also runs the scipy walker on all
-cores (a multiprocessing pool) and, for FMCH, the compiled DOPRI5 loop of ../shared/bench
+For each model and device count d, one process (started with d JAX CPU devices and pinned to
+d cores, as the compiled loop runs on d threads: unpinned, one device's XLA runtime spreads
+over every core, here 1.6 CPU s per wall second for no gain) runs the basin sweep 1 + `WARM`
+times (the first call compiles; the median of the warm calls is the figure) and then the lean
+scipy walker (`benchmarks/scipy_walker.py`, one process, RK45 for FMCH, LSODA for nmF) on a
+random subset of the same cells, and checks that both walk the same number of steps with the
+same failure cause on every one of them. The parent also runs the scipy walker on all cores (a
+multiprocessing pool) and, for FMCH, the compiled DOPRI5 loop of ../shared/bench
 (`numba_walker.walk_batch`, imported by path: a comparison tool, not part of the package) on
-every cell, warm, on as many threads as each device count; without ../shared/bench (a clone of
-the repository alone) or numba, that part is skipped. Where the engine and the loop walk
-different step counts, the scipy walker at rtol 1e-9 (DOP853) walks a sample of those cells
-as the referee (`REFEREE`). Rates count walking steps (completed
-steps only) per second of wall time.
+every cell, warm (the median of `WARM` runs), on as many threads as each device count;
+without ../shared/bench (a clone of the repository alone) or numba, that part is skipped.
+Where the engine and the loop walk different step counts, the scipy walker at rtol 1e-9
+(DOP853) walks a sample of those cells as the referee (`REFEREE`). Rates count walking steps
+(completed steps only) per second of wall time.
 
 Prints the rates, then the ratios like for like (the engine on d devices against a baseline
 on d threads or processes, each baseline's own rate beside its ratio): engine / compiled loop,
@@ -50,6 +52,7 @@ BENCH = ROOT.parent / "shared" / "bench"  # the compiled comparison loop (numba_
 DEG = math.pi / 180
 SCIPY_METHOD = {"fmch": "RK45", "nmf": "LSODA"}
 STEPS = 50
+WARM = 3  # warm runs of the engine and of the compiled loop; the median is the figure
 
 
 def grid(name):
@@ -119,9 +122,12 @@ def compiled_loop(S0, rtol, atol, threads):
     rates = {}
     for n in threads:
         numba.set_num_threads(n)
-        t0 = time.perf_counter()
-        steps = numba_walker.walk_batch(S0, STEPS, rtol, atol)[0]
-        rates[n] = int(steps.sum()) / (time.perf_counter() - t0)
+        times = []
+        for _ in range(WARM):
+            t0 = time.perf_counter()
+            steps = numba_walker.walk_batch(S0, STEPS, rtol, atol)[0]
+            times.append(time.perf_counter() - t0)
+        rates[n] = int(steps.sum()) / float(np.median(times))
     return {"source": str(BENCH / "numba_walker.py"), "cells": len(S0), "threads": rates,
             "walking_steps": int(steps.sum()), "cell_steps": steps.tolist()}
 
@@ -130,7 +136,9 @@ def child(args):
     """One device count: the JAX sweep (first and warm call), then scipy on the subset."""
     import btslip_jax as bj
 
-    devices = bj.use_all_cores(args.devices[0])
+    d = args.devices[0]
+    os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:d])  # d cores, as the loop's threads
+    devices = bj.use_all_cores(d)
     import jax
 
     from btslip_jax.analysis.basin import basin, versions
@@ -143,11 +151,13 @@ def child(args):
 
     model = build(args.model, rtol=args.rtol, atol=args.rtol / 100)
     phi, phid = grid(args.grid)
-    runs = []
-    for _ in range(2):
-        t0 = time.perf_counter()
+    runs, cpu = [], []
+    for _ in range(1 + WARM):
+        t0, c0 = time.perf_counter(), time.process_time()
         b = basin(model, phi, phid, STEPS, gait=Gait, progress=False)
         runs.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    warm, warm_cpu = float(np.median(runs[1:])), float(np.median(cpu[1:]))
     steps = int(b.steps.sum())
     eng = b.meta["sweep"][0]["engine"]
     pick = np.asarray(json.loads(args.pick))
@@ -158,8 +168,9 @@ def child(args):
     out = {
         "model": args.model, "grid": args.grid, "cells": int(b.stable.size),
         "devices": devices, "rtol": args.rtol, "atol": args.rtol / 100,
-        "first_call_s": runs[0], "warm_s": runs[1], "compile_s": runs[0] - runs[1],
-        "walking_steps": steps, "walking_steps_per_s": steps / runs[1],
+        "cores": len(os.sched_getaffinity(0)), "first_call_s": runs[0], "warm_s": warm,
+        "warm_runs_s": runs[1:], "warm_cpu_s": warm_cpu, "compile_s": runs[0] - warm,
+        "walking_steps": steps, "walking_steps_per_s": steps / warm,
         "stable_cells": int(b.stable.sum()), "area_deg2_s": b.area,
         "solver_steps_per_walking_step": eng["trials"] / steps,
         "event_waits": eng["waits"],
@@ -261,14 +272,15 @@ def print_rates(args, runs, loop, cores):
     print(f"\n{args.grid} grid, rtol {args.rtol:g}, atol {args.rtol / 100:g}, {STEPS} steps, "
           f"{platform.processor() or platform.machine()} x {cores} cores"
           + (f" ({args.note})" if args.note else ""))
-    head = ("model", "devices", "cells", "engine steps/s", "warm s", "compile s",
+    head = ("model", "devices (cores)", "cells", "engine steps/s", "warm s (CPU s)", "compile s",
             "trials/walking step", "scipy 1 proc", f"scipy {cores} procs", "scipy agree")
     print(" | ".join(head))
     for r in runs:
         s1 = r["scipy_1_process"]
         print(" | ".join(str(x) for x in (
-            r["model"], r["devices"], r["cells"], f"{r['walking_steps_per_s']:,.0f}",
-            f"{r['warm_s']:.2f}", f"{r['compile_s']:.1f}",
+            r["model"], f"{r['devices']} ({r['cores']})", r["cells"],
+            f"{r['walking_steps_per_s']:,.0f}", f"{r['warm_s']:.2f} ({r['warm_cpu_s']:.2f})",
+            f"{r['compile_s']:.1f}",
             f"{r['solver_steps_per_walking_step']:.1f}", f"{s1['walking_steps_per_s']:,.0f}",
             f"{r['scipy_all_cores']['walking_steps_per_s']:,.0f}",
             f"{s1['agree']}/{s1['cells']}")))
