@@ -133,7 +133,8 @@ def compiled_loop(S0, rtol, atol, threads):
 
 
 def child(args):
-    """One device count: the JAX sweep (first and warm call), then scipy on the subset."""
+    """One device count: the JAX sweep (the first call, then `WARM` warm ones), then scipy on
+    the subset."""
     import btslip_jax as bj
 
     d = args.devices[0]
