@@ -55,6 +55,13 @@ STEPS = 50
 WARM = 3  # warm runs of the engine and of the compiled loop; the median is the figure
 
 
+def timed(fn):
+    """(fn(), wall s, CPU s of the process: all its threads)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
 def grid(name):
     """(phi, phid) in rad, rad/s."""
     if name == "anchor":
@@ -154,10 +161,9 @@ def child(args):
     phi, phid = grid(args.grid)
     runs, cpu = [], []
     for _ in range(1 + WARM):
-        t0, c0 = time.perf_counter(), time.process_time()
-        b = basin(model, phi, phid, STEPS, gait=Gait, progress=False)
-        runs.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
+        b, wall, cpu_s = timed(lambda: basin(model, phi, phid, STEPS, gait=Gait, progress=False))
+        runs.append(wall)
+        cpu.append(cpu_s)
     warm, warm_cpu = float(np.median(runs[1:])), float(np.median(cpu[1:]))
     steps = int(b.steps.sum())
     eng = b.meta["sweep"][0]["engine"]

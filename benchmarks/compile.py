@@ -26,7 +26,6 @@ import re
 import subprocess
 import sys
 import tempfile
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -35,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from basin import build, grid, starts  # noqa: E402
+from basin import build, grid, starts, timed  # noqa: E402
 
 STAGES = ("trace", "lower", "compile", "first_run")  # the first call, in order
 # an HLO instruction line: [ROOT] name = shape opcode(operands)...; a shape may be a tuple
@@ -66,14 +65,11 @@ def cache_events():
     return seen
 
 
-def timed(fn, stage, times):
-    """fn(), its seconds of wall time and of this process's CPU time (all threads) stored in
-    times as stage + "_s" and stage + "_cpu_s" (wall above CPU: the process waited for a
+def stage(fn, name, times):
+    """fn(), its seconds of wall time and of this process's CPU time (`timed`) stored in
+    times as name + "_s" and name + "_cpu_s" (wall above CPU: the process waited for a
     core)."""
-    t0, c0 = time.perf_counter(), time.process_time()
-    out = fn()
-    times[stage + "_s"], times[stage + "_cpu_s"] = time.perf_counter() - t0, \
-        time.process_time() - c0
+    out, times[name + "_s"], times[name + "_cpu_s"] = timed(fn)
     return out
 
 
@@ -106,17 +102,17 @@ def child(args):
     sharding = cell_sharding(jax.devices())
     structs = batch_structs(leaves, in_tree, batch, sharding)
     t = {}
-    traced = timed(lambda: jax.jit(batch_fn).trace(params, structs), "trace", t)
-    lowered = timed(traced.lower, "lower", t)
-    compiled = timed(lowered.compile, "compile", t)
+    traced = stage(lambda: jax.jit(batch_fn).trace(params, structs), "trace", t)
+    lowered = stage(traced.lower, "lower", t)
+    compiled = stage(lowered.compile, "compile", t)
 
     def run():
         return run_chunk(lambda b: compiled(params, b), leaves, in_tree, 0, n, batch, sharding,
                          np.nan)
 
-    out = timed(run, "first_run", t)
-    timed(run, "warm_run", t)
-    text = timed(compiled.as_text, "as_text", t)
+    out = stage(run, "first_run", t)
+    stage(run, "warm_run", t)
+    text = stage(compiled.as_text, "as_text", t)
     print(json.dumps({
         "model": args.model, "devices": devices, "cells": n, "batch": batch,
         "lanes_per_device": params.cfg.lanes, "rtol": args.rtol, "atol": args.rtol / 100,

@@ -15,22 +15,14 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from basin import build, grid, starts  # noqa: E402
+from basin import build, grid, starts, timed  # noqa: E402
 
 VARIANTS = {"tail loop (TAIL_SHRINK 8)": 8, "no tail loop (TAIL_SHRINK 1)": 1}
-
-
-def timed(fn):
-    """(fn(), wall s, CPU s of the process)."""
-    t0, c0 = time.perf_counter(), time.process_time()
-    out = fn()
-    return out, time.perf_counter() - t0, time.process_time() - c0
 
 
 def main():
