@@ -2,6 +2,8 @@
 
 import jax.numpy as jnp
 
+from btslip_jax.mechanics import trig
+
 
 def rotate_trunk(model, S_star, phi, phid):
     """The section state S* with the trunk rotated about the hip to `phi` and its rate set.
@@ -19,5 +21,5 @@ def rotate_trunk(model, S_star, phi, phid):
     phi = jnp.asarray(phi, float)
     phid = jnp.asarray(phid, float)
     r_h = model.body.r_h
-    y_hip = S_star[1] - r_h * jnp.sin(S_star[3])
-    return jnp.stack([S_star[0], y_hip + r_h * jnp.sin(phi), S_star[2], phi, phid])
+    y_hip = S_star[1] - r_h * trig.sin(S_star[3])
+    return jnp.stack([S_star[0], y_hip + r_h * trig.sin(phi), S_star[2], phi, phid])

@@ -5,6 +5,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax.numpy as jnp
 
+from btslip_jax.mechanics import trig
 from btslip_jax.mechanics.checks import check_choice, check_field
 
 VBLA_READINGS = {"raw": (False, False), "hip": (True, False), "unit": (False, True),
@@ -65,14 +66,13 @@ class Body(eqx.Module):
 
     def hip(self, q: BodyState):
         """Hip position (eq. 2.1): (x_h, y_h), m."""
-        return q.x - self.r_h * jnp.cos(q.phi), q.y - self.r_h * jnp.sin(q.phi)
+        s, c = trig.sincos(q.phi)
+        return q.x - self.r_h * c, q.y - self.r_h * s
 
     def hip_velocity(self, q: BodyState):
         """Hip velocity (time derivative of eq. 2.1), m/s."""
-        return (
-            q.xd + self.r_h * jnp.sin(q.phi) * q.phid,
-            q.yd - self.r_h * jnp.cos(q.phi) * q.phid,
-        )
+        s, c = trig.sincos(q.phi)
+        return q.xd + self.r_h * s * q.phid, q.yd - self.r_h * c * q.phid
 
     def attack_direction(self, q: BodyState):
         """(cos alpha, sin alpha) of the VBLA angle of attack (eq. 2.14) in the reading `vbla`.
@@ -94,4 +94,4 @@ class Body(eqx.Module):
     def attack_angle(self, q: BodyState):
         """VBLA angle of attack alpha (eq. 2.14), rad: about 79 deg at 1 m/s ("raw")."""
         c, s = self.attack_direction(q)
-        return jnp.arctan2(s, c)
+        return trig.atan2(s, c)

@@ -4,6 +4,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from btslip_jax.mechanics import trig
 from btslip_jax.mechanics.body import Body, BodyState
 
 
@@ -33,7 +34,7 @@ def leg(body: Body, q: BodyState, x_f) -> Leg:
     dx, dy = x_h - x_f, y_h
     l2 = dx * dx + dy * dy
     l = jnp.sqrt(l2)
-    theta = jnp.arctan2(dy, dx)
+    theta = trig.atan2(dy, dx)
     thetad = (dx * yd_h - dy * xd_h) / l2
     return Leg(
         dx=dx,

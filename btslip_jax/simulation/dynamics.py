@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from btslip_jax.mechanics import trig
 from btslip_jax.mechanics.body import BodyState
 from btslip_jax.mechanics.legs import grf, leg
 
@@ -45,7 +46,7 @@ def vector_field(body, y, t, ph: Phase):
     q, z = y
     legs, tau, f = forces(body, q, z, t, ph)
     Fx, Fy, T = f[0][0] + f[1][0], f[0][1] + f[1][1], tau[0] + tau[1]
-    s, c = jnp.sin(q.phi), jnp.cos(q.phi)
+    s, c = trig.sincos(q.phi)
     dq = BodyState(
         x=q.xd,
         y=q.yd,
@@ -85,7 +86,7 @@ def section_gap(body, q, ph: Phase):
 def section_to_state(body, S):
     """Body state q at a section S = (xd, y, yd, phi, phid), stance foot at x = 0 (x_h = 0)."""
     xd, y, yd, phi, phid = (S[i] for i in range(5))
-    return BodyState(body.r_h * jnp.cos(phi), y, phi, xd, yd, phid)
+    return BodyState(body.r_h * trig.cos(phi), y, phi, xd, yd, phid)
 
 
 def state_to_section(q):

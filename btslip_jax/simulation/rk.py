@@ -146,8 +146,10 @@ def error_norm(err, y0, y1, rtol, atol):
 
 
 def step_factor(err, accepted):
-    """Step-size factor of diffrax's default PID (I) controller."""
-    fac = SAFETY * err ** (-1.0 / ERROR_ORDER)
+    """Step-size factor of diffrax's default PID (I) controller. err^(-1/5) is written
+    exp(-log(err) / 5): XLA's CPU backend vectorizes exp and log, but calls the C library's
+    pow per element (about 25 ns)."""
+    fac = SAFETY * jnp.exp(jnp.log(err) * (-1.0 / ERROR_ORDER))
     lo = jnp.where(accepted, 1.0, FACTOR_MIN)
     hi = jnp.where(accepted, FACTOR_MAX, SAFETY)
     return jnp.clip(fac, lo, hi)

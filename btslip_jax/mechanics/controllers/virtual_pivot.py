@@ -16,6 +16,7 @@ angle's definition). For small trunk angles this is FMCH with G = r l / (l + r).
 import equinox as eqx
 import jax.numpy as jnp
 
+from btslip_jax.mechanics import trig
 from btslip_jax.mechanics.checks import check_field
 from btslip_jax.mechanics.controllers.base import AbstractReflexFree, AbstractUnclocked
 from btslip_jax.mechanics.legs import Leg
@@ -39,8 +40,9 @@ class VirtualPivot(AbstractReflexFree, AbstractUnclocked):
 
     def torque(self, lg: Leg, z, t_stance):
         phi = lg.phi_h + lg.theta - jnp.pi
-        ex = lg.dx + self.r * jnp.cos(phi)
-        ey = lg.dy + self.r * jnp.sin(phi)
+        s, c = trig.sincos(phi)
+        ex = lg.dx + self.r * c
+        ey = lg.dy + self.r * s
         along = ex * lg.dx + ey * lg.dy  # (e . u) l
         normal = ex * lg.dy - ey * lg.dx  # (e . n) l
         return lg.F_s * lg.l * normal / along
