@@ -1,6 +1,6 @@
 """btslip_jax.mechanics.trig against numpy's (the C library's) sin, cos and arctan2: values to
-a few units in the last place, the special values, and the derivatives (custom jvp) against
-the analytic ones and central differences, to second order."""
+a few units in the last place, the special values, and the derivatives (JAX's, of the
+polynomials) against the analytic ones and central differences, to second order."""
 
 import jax
 import jax.numpy as jnp
@@ -56,21 +56,26 @@ def test_atan2_matches_the_c_library():
     assert np.isnan(trig.atan2(np.nan, 1.0)) and np.isnan(trig.atan2(1.0, np.nan))
 
 
-def test_derivatives_are_exact_to_second_order():
-    x = jnp.asarray(RNG.uniform(-4, 4, 50))
+def test_derivatives_to_second_order():
+    """JAX differentiates the polynomials: within 2e-15 of the exact first derivatives
+    (measured: 8e-16 absolute for sin and cos, 1.7e-15 relative for atan2) and 2e-13 of the
+    second (measured 5.5e-14)."""
+    x = jnp.asarray(RNG.uniform(-4, 4, 2000))
     ds = jax.vmap(jax.grad(trig.sin))(x)
     dc = jax.vmap(jax.grad(trig.cos))(x)
-    np.testing.assert_allclose(ds, np.cos(x), rtol=0, atol=1e-15)
-    np.testing.assert_allclose(dc, -np.sin(x), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(ds, np.cos(x), rtol=0, atol=2e-15)
+    np.testing.assert_allclose(dc, -np.sin(x), rtol=0, atol=2e-15)
     d2 = jax.vmap(jax.jacfwd(jax.jacrev(trig.sin)))(x)
-    np.testing.assert_allclose(d2, -np.sin(x), rtol=0, atol=1e-15)
-    y, xx = RNG.normal(size=(2, 50))
+    np.testing.assert_allclose(d2, -np.sin(x), rtol=0, atol=2e-13)
+    y, xx = RNG.normal(size=(2, 4000))
+    far = np.hypot(y, xx) > 0.5  # where the central difference's truncation error is small
+    y, xx = y[far], xx[far]
     gy, gx = jax.vmap(jax.grad(trig.atan2, argnums=(0, 1)))(y, xx)
     r2 = xx * xx + y * y
     np.testing.assert_allclose(gy, xx / r2, rtol=1e-14)
     np.testing.assert_allclose(gx, -y / r2, rtol=1e-14)
     # and against central differences of the functions themselves (step 1e-5: truncation
-    # error ~1e-11 of these unit-scale derivatives, rounding ~1e-11)
+    # error below 1e-9 at |(x, y)| > 0.5, rounding ~1e-11)
     h = 1e-5
     fd = (np.asarray(trig.atan2(y + h, xx)) - np.asarray(trig.atan2(y - h, xx))) / (2 * h)
     np.testing.assert_allclose(gy, fd, rtol=1e-8, atol=1e-9)

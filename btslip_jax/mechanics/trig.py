@@ -1,19 +1,22 @@
 """sin, cos and atan2 as plain arithmetic, which XLA's CPU backend vectorizes.
 
 XLA's CPU backend evaluates `jnp.sin`, `jnp.cos` and `jnp.arctan2` by a call to the C
-library per element: about 14, 13 and 30 ns for each element of a batch of 256 on this
-project's 2-core AMD EPYC, against 0.4 ns for an addition and 2.4 ns for `jnp.exp`, which it
+library per element: about 14, 13 and 26 ns for each element of a batch of 256 on this
+project's 2-core AMD EPYC, against 0.4 ns for an addition and 2.7 ns for `jnp.exp`, which it
 vectorizes (`python benchmarks/trig.py`). A vector-field evaluation of the walker takes a
 sine and a cosine of the trunk angle and an arc tangent per leg, so the batched engine spent
-about a third of each trial step in these calls. The functions here are the C library's
+about a quarter of each trial step in these calls. The functions here are the C library's
 algorithms written with additions, multiplications, divisions and selects (Cephes, after
 Cody and Waite), which XLA fuses and vectorizes: the same results to within 2 units in the
 last place (`tests/test_trig.py` against numpy), at about a fifth of the time.
 
 Accurate for |x| < 1e5 (sin, cos; the walker's angles are of order one: beyond, the argument
-reduction loses about log10(|x| / 1e5) digits) and for every finite (y, x) (atan2). Their
-derivatives are the exact ones, written with these functions again (`jax.custom_jvp`), so
-forward mode, reverse mode and their nesting see cos, -sin and (x dy - y dx) / (x^2 + y^2).
+reduction loses about log10(|x| / 1e5) digits) and for every (y, x) (atan2, with the C
+library's signed zeros and infinities). JAX differentiates them as it does any arithmetic:
+their derivatives are those of the polynomials, within 1e-15 of cos, -sin and
+(x dy - y dx) / (x^2 + y^2) (second derivatives within 1e-13). Each function is jitted, so a
+program that calls it many times traces it once (a `jax.custom_jvp` rule instead tripled the
+engine's tracing time).
 
 References: S. L. Moshier, Cephes Math Library (sin.c, atan.c), 1984-2000; W. J. Cody,
 W. Waite, "Software Manual for the Elementary Functions" (1980), ch. 8 and 11.
@@ -47,7 +50,7 @@ def _horner(z, coeffs):
     return acc
 
 
-@jax.custom_jvp
+@jax.jit
 def sincos(x):
     """(sin x, cos x) of x (rad), as arrays of x's shape."""
     x = jnp.asarray(x, float)
@@ -63,13 +66,6 @@ def sincos(x):
     return jnp.where(k >= 2, -sin, sin), jnp.where(k >= 2, -cos, cos)
 
 
-@sincos.defjvp
-def _sincos_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    s, c = sincos(x)
-    return (s, c), (c * dx, -s * dx)
-
-
 def _atan_unit(t):
     """atan(t) for 0 <= t <= 1 (Cephes' reduction: t > 0.66 via pi/4 + atan((t-1)/(t+1)))."""
     big = t > _REDUCE
@@ -79,7 +75,7 @@ def _atan_unit(t):
     return jnp.where(big, (a + 0.5 * _MOREBITS) + np.pi / 4, a)  # the small part first
 
 
-@jax.custom_jvp
+@jax.jit
 def atan2(y, x):
     """The angle of the vector (x, y) (rad, in [-pi, pi]), as `jnp.arctan2`."""
     y, x = jnp.asarray(y, float), jnp.asarray(x, float)
@@ -94,12 +90,6 @@ def atan2(y, x):
     quarters = jnp.where(left, 2.0 - steep, 1.0 * steep)
     a = (quarters * _MOREBITS + jnp.where(steep != left, -a, a)) + quarters * (np.pi / 2)
     return jnp.where(jnp.signbit(y), -a, a)
-
-
-@atan2.defjvp
-def _atan2_jvp(primals, tangents):
-    (y, x), (dy, dx) = primals, tangents
-    return atan2(y, x), (x * dy - y * dx) / (x * x + y * y)
 
 
 def sin(x):
