@@ -78,11 +78,16 @@ def basin(model, phi=None, phid=None, steps=50, *, gait=None, rule="settled", ch
     P, PD = np.meshgrid(phi, phid, indexing="ij")
     S0 = np.asarray(jax.vmap(lambda a, b: rotate_trunk(model, jnp.asarray(gait.S), a, b))(
         P.ravel(), PD.ravel()))
+    order = nearest_first(P.ravel(), PD.ravel(), gait.S[3])
     t0 = time.perf_counter()
-    out, info = sweep_states(
-        model, S0, steps, rule=rule, target_speed=gait.speed, chunk_size=chunk_size,
+    walked, info = sweep_states(
+        model, S0[order], steps, rule=rule, target_speed=gait.speed, chunk_size=chunk_size,
         checkpoint=checkpoint, progress=progress,
-        meta={"phi": phi.tolist(), "phid": phid.tolist(), "gait_S": np.asarray(gait.S).tolist()})
+        meta={"phi": phi.tolist(), "phid": phid.tolist(), "gait_S": np.asarray(gait.S).tolist(),
+              "order": "nearest_first"})
+    out = {k: np.empty_like(v) for k, v in walked.items()}
+    for k, v in walked.items():
+        out[k][order] = v
     info = [info]
     shape = P.shape
     stable = out["stable"].reshape(shape)
@@ -99,6 +104,18 @@ def basin(model, phi=None, phid=None, steps=50, *, gait=None, rule="settled", ch
                  cause=out["cause"].reshape(shape),
                  final_speed=out["final_speed"].reshape(shape),
                  area=float(stable.sum() * cell), fraction=float(stable.mean()), meta=meta)
+
+
+def nearest_first(phi, phid, phi_star):
+    """Int[N]: the cells (phi, phid: Float[N], rad, rad/s) in the order the engine walks them,
+    nearest to the gait's (phi_star, 0) first, in units of the grid's extent. The cells near
+    the gait walk longest; started first, they do not finish while the queue's other lanes
+    idle at the end of the sweep (FMCH's anchor sweep, one core: 0.81 s against 0.85 s in
+    grid order, 3 alternated runs each). Each walk depends on its own start only, so the
+    order changes no result."""
+    span = lambda x: max(float(np.ptp(x)), 1e-12)  # noqa: E731
+    d = np.hypot((phi - phi_star) / span(phi), phid / span(phid))
+    return np.argsort(d, kind="stable")
 
 
 def _step(x):
