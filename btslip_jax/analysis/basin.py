@@ -111,7 +111,7 @@ def nearest_first(phi, phid, phi_star):
     nearest to the gait's (phi_star, 0) first, in units of the grid's extent. The cells near
     the gait walk longest; started first, they do not finish while the queue's other lanes
     idle at the end of the sweep (FMCH's anchor sweep, one core: 0.81 s against 0.85 s in
-    grid order, 3 alternated runs each). Each walk depends on its own start only, so the
+    grid order, 4 alternated runs each). Each walk depends on its own start only, so the
     order changes no result."""
     span = lambda x: max(float(np.ptp(x)), 1e-12)  # noqa: E731
     d = np.hypot((phi - phi_star) / span(phi), phid / span(phid))
