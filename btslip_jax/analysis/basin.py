@@ -85,9 +85,8 @@ def basin(model, phi=None, phid=None, steps=50, *, gait=None, rule="settled", ch
         checkpoint=checkpoint, progress=progress,
         meta={"phi": phi.tolist(), "phid": phid.tolist(), "gait_S": np.asarray(gait.S).tolist(),
               "order": "nearest_first"})
-    out = {k: np.empty_like(v) for k, v in walked.items()}
-    for k, v in walked.items():
-        out[k][order] = v
+    back = np.argsort(order)  # walked[back]: grid order
+    out = {k: v[back] for k, v in walked.items()}
     info = [info]
     shape = P.shape
     stable = out["stable"].reshape(shape)
@@ -113,8 +112,7 @@ def nearest_first(phi, phid, phi_star):
     idle at the end of the sweep (FMCH's anchor sweep, one core: 0.81 s against 0.85 s in
     grid order, 4 alternated runs each). Each walk depends on its own start only, so the
     order changes no result."""
-    span = lambda x: max(float(np.ptp(x)), 1e-12)  # noqa: E731
-    d = np.hypot((phi - phi_star) / span(phi), phid / span(phid))
+    d = np.hypot((phi - phi_star) / max(np.ptp(phi), 1e-12), phid / max(np.ptp(phid), 1e-12))
     return np.argsort(d, kind="stable")
 
 

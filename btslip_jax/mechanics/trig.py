@@ -81,8 +81,8 @@ def atan2(y, x):
     y, x = jnp.asarray(y, float), jnp.asarray(x, float)
     ay, ax = jnp.abs(y), jnp.abs(x)
     lo, hi = jnp.minimum(ay, ax), jnp.maximum(ay, ax)
-    both_inf = jnp.isinf(lo)
-    t = jnp.where(hi == 0, 0.0, jnp.where(both_inf, 1.0, lo / jnp.where(hi == 0, 1.0, hi)))
+    # lo / hi in [0, 1]: 0 at the origin, 1 where both are infinite
+    t = jnp.where(jnp.isinf(lo), 1.0, lo / jnp.where(hi == 0, 1.0, hi))
     a = _atan_unit(t)
     # the octant: 0 + a, pi/2 - a (|y| > |x|), pi/2 + a (and x < 0), pi - a (x < 0), each
     # offset's small part added first
