@@ -6,9 +6,9 @@ Only the CE of each muscle-tendon unit is modelled (no tendon): the CE length is
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 
+from btslip_jax.mechanics import trig
 from btslip_jax.mechanics.checks import check_choice, check_field
 
 F_MAX = 2000.0
@@ -109,5 +109,5 @@ class Muscle(eqx.Module):
         u = self.STIM0 + self.G * F_leg
         sigma = jnp.asarray(self.stim_smooth, float)
         sg = jnp.where(sigma > 0, sigma, 1.0)
-        soft = lo + sg * (jax.nn.softplus((u - lo) / sg) - jax.nn.softplus((u - hi) / sg))
+        soft = lo + sg * (trig.softplus((u - lo) / sg) - trig.softplus((u - hi) / sg))
         return jnp.where(sigma > 0, soft, jnp.clip(u, lo, hi))

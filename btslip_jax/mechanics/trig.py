@@ -1,4 +1,4 @@
-"""sin, cos and atan2 as plain arithmetic, which XLA's CPU backend vectorizes.
+"""sin, cos, atan2 and softplus as plain arithmetic, which XLA's CPU backend vectorizes.
 
 XLA's CPU backend evaluates `jnp.sin`, `jnp.cos` and `jnp.arctan2` by a call to the C
 library per element: about 14, 13 and 26 ns for each element of a batch of 256 on this
@@ -17,6 +17,10 @@ their derivatives are those of the polynomials, within 1e-15 of cos, -sin and
 (x dy - y dx) / (x^2 + y^2) (second derivatives within 1e-13). Each function is jitted, so a
 program that calls it many times traces it once (a `jax.custom_jvp` rule instead tripled the
 engine's tracing time).
+
+`softplus` (Sat's rounded corners, `Muscle.stimulation`) is there for the same reason: its
+log1p is a C-library call per element (about 10 ns), and the batched engine evaluates both
+of Sat's branches (the smoothing width is a traced parameter), several times per trial step.
 
 References: S. L. Moshier, Cephes Math Library (sin.c, atan.c), 1984-2000; W. J. Cody,
 W. Waite, "Software Manual for the Elementary Functions" (1980), ch. 8 and 11.
@@ -90,6 +94,23 @@ def atan2(y, x):
     quarters = jnp.where(left, 2.0 - steep, 1.0 * steep)
     a = (quarters * _MOREBITS + jnp.where(steep != left, -a, a)) + quarters * (np.pi / 2)
     return jnp.where(jnp.signbit(y), -a, a)
+
+
+_LOG1P_TERMS = 17  # terms of atanh's series: (1/9)^17 / 35 < 2e-18
+
+
+@jax.jit
+def softplus(x):
+    """log(1 + e^x), as `jax.nn.softplus`: max(x, 0) + log1p(e^-|x|), with log1p(y) =
+    2 atanh(y / (2 + y)) summed as a series (y / (2 + y) <= 1/3 for y in [0, 1]). Both
+    pieces take the branch x <= 0 at x = 0, so the derivative there is 1/2."""
+    x = jnp.asarray(x, float)
+    up = x > 0
+    y = jnp.exp(jnp.where(up, -x, x))
+    s = y / (2.0 + y)
+    w = s * s
+    series = _horner(w, tuple(1.0 / (2 * n + 1) for n in range(_LOG1P_TERMS - 1, -1, -1)))
+    return jnp.where(up, x, 0.0) + 2.0 * s * series
 
 
 def sin(x):
