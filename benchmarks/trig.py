@@ -1,13 +1,15 @@
-"""The vectorized sin, cos and atan2 (`btslip_jax.mechanics.trig`) for and against: their cost
-per element beside the C library's (what `jnp.sin`, `jnp.cos`, `jnp.arctan2` call on XLA's CPU
-backend), and the engine's warm sweep with each, side by side in one process on one core.
+"""The vectorized sin, cos, atan2 and softplus (`btslip_jax.mechanics.trig`) for and against:
+their cost per element beside the C library's (what `jnp.sin`, `jnp.cos`, `jnp.arctan2` and
+`jax.nn.softplus`'s log1p call on XLA's CPU backend), and the engine's warm sweep with each,
+side by side in one process on one core.
 
     python benchmarks/trig.py [--models fmch nmf] [--repeats 3] [--out DIR]
 
 Per element: a batch of 256 float64 values through 20,000 dependent applications of each
 function in one compiled loop (the best of 5 runs). The sweep: the anchor grid (1116 cells,
 rtol 1e-6, atol 1e-8, 50 steps), one JAX device pinned to one core, the package as it is
-against the package with `trig.sincos` and `trig.atan2` replaced by the jnp functions (two
+against the package with `trig.sincos`, `trig.atan2` and `trig.softplus` replaced by the jnp
+and jax.nn functions (two
 compilations, refill slots 16 and 17 so that each is its own; the refill width does not
 change a walk), warm sweeps alternated `repeats` times. Prints the medians, their ratio and
 the cells whose steps or cause differ between the two; saves benchmarks/results/trig.json.
@@ -45,6 +47,7 @@ def per_element():
         "trig.atan2": lambda x: trig.atan2(x, 1.3 - 0.1 * x),
         "x ** -0.2 (pow)": lambda x: (x + 0.1) ** -0.2,
         "exp(-0.2 log x)": lambda x: jnp.exp(-0.2 * jnp.log(x + 0.1)),
+        "jax.nn.softplus": jax.nn.softplus, "trig.softplus": trig.softplus,
         "jnp.exp": lambda x: jnp.exp(-x), "x + c": lambda x: x + 1e-9,
     }
     x0 = jnp.linspace(0.1, 1.2, BATCH)
@@ -61,6 +64,7 @@ def per_element():
 
 def sweeps(model_name, repeats):
     """Warm sweeps of the anchor grid with trig and with the C library's functions."""
+    import jax
     import jax.numpy as jnp
 
     from btslip_jax.analysis.gait import find_gait
@@ -70,16 +74,16 @@ def sweeps(model_name, repeats):
     gait = find_gait(build(model_name))
     model = build(model_name, rtol=1e-6, atol=1e-8)
     S0 = starts(model, gait.S, *grid("anchor"))
-    ours = trig.sincos, trig.atan2
-    libm = (lambda x: (jnp.sin(x), jnp.cos(x))), jnp.arctan2
+    ours = trig.sincos, trig.atan2, trig.softplus
+    libm = (lambda x: (jnp.sin(x), jnp.cos(x))), jnp.arctan2, jax.nn.softplus
     variants = {"trig": (ours, 16), "C library": (libm, 17)}
 
     def sweep(label):
-        (trig.sincos, trig.atan2), refill = variants[label]  # read when the engine is traced
+        (trig.sincos, trig.atan2, trig.softplus), refill = variants[label]  # read when traced
         try:
             return walk_cells(model, S0, target_speed=gait.speed, refill_slots=refill)[0]
         finally:
-            trig.sincos, trig.atan2 = ours
+            trig.sincos, trig.atan2, trig.softplus = ours
 
     first = {label: timed(lambda lb=label: sweep(lb)) for label in variants}
     warm = {label: [] for label in variants}
