@@ -74,18 +74,34 @@ def test_activation_dynamics_rest_is_fixed_point(lags):
 
 
 @pytest.mark.parametrize("lags", [1, 3])
-def test_neural_implicit_solves_the_stage_equation(lags):
-    """z = z* + dt f(z): the closed-form implicit stage of the engine's IMEX step."""
+def test_neural_rates_and_forcing_are_the_lag_equations(lags):
+    """g - lam z is the delay of eq. 2.16 as a chain of lags and T dA/dt = Sat(STIM0 + G F_d)
+    - A, written out; and the forcing g of each component depends on the components before
+    it only (the engine's exponential stages solve for a stage down that chain): its
+    Jacobian in z is strictly lower triangular in leaf order."""
     from btslip_jax.mechanics.legs import Leg
 
-    c = NMF(lags=lags)
+    c = NMF(lags=lags, T=0.002, dP=0.003)
     lg = Leg(*(jnp.asarray(v) for v in (0.0, 0.95, 0.95, 1500.0, np.pi / 2, np.pi, 0.0)))
-    z_star = c.neural_rest(jnp.asarray(400.0))
-    for dt in (1e-4, 2e-3, 3e-2):
-        z = c.neural_implicit(lg, z_star, 1.0, dt)
-        rhs = jax.tree.map(lambda a, b, dt=dt: a + dt * b, z_star, c.neural_rhs(lg, z, 1.0))
-        for a, b in zip(jax.tree.leaves(z), jax.tree.leaves(rhs), strict=True):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-9)
+    rng = np.random.default_rng(lags)
+    leaves = [jnp.asarray(v) for v in (*rng.uniform(100, 1000, lags), *rng.uniform(0, 1, 2))]
+    z = c.state_from_leaves(leaves)
+    rate = lags / 0.003
+    want = [rate * (u - f) for u, f in zip((1500.0, *leaves[:lags - 1]), leaves[:lags],
+                                           strict=True)]
+    want += [(c.RF.stimulation(leaves[lags - 1]) - leaves[lags]) / 0.002,
+             (c.HAM.stimulation(leaves[lags - 1]) - leaves[lags + 1]) / 0.002]
+    for got, w in zip(jax.tree.leaves(c.neural_rhs(lg, z, 1.0)), want, strict=True):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(w), rtol=1e-13)
+    np.testing.assert_allclose(jax.tree.leaves(c.neural_rates()),
+                               [rate] * lags + [500.0, 500.0], rtol=1e-15)
+
+    def g(v):
+        return jnp.stack(jax.tree.leaves(c.neural_forcing(lg, c.state_from_leaves(list(v)),
+                                                          1.0)))
+
+    J = np.asarray(jax.jacfwd(g)(jnp.stack(leaves)))
+    assert np.all(np.triu(J) == 0.0) and np.any(J != 0.0), J
 
 
 @settings(max_examples=300, deadline=None)

@@ -12,8 +12,9 @@ class Leg(NamedTuple):
     """Kinematics of one leg with its foot at (x_f, 0); each field a scalar (or batch).
 
     d = (dx, dy) is the foot->hip vector (m), l its length (m), F_s the axial spring force
-    (N, positive in compression), theta the leg angle (rad), phi_h the hip angle
-    (phi - theta + pi, rad; docs/conventions.md) and phid_h its rate (rad/s). leading: 1 for
+    (N, positive in compression) and dF_s its rate (N/s, -k dl/dt), theta the leg angle
+    (rad), phi_h the hip angle (phi - theta + pi, rad; docs/conventions.md) and phid_h its
+    rate (rad/s). leading: 1 for
     the front leg of a double support (the later touchdown; set by `dynamics.forces`), else 0.
     """
 
@@ -25,6 +26,7 @@ class Leg(NamedTuple):
     phi_h: jnp.ndarray
     phid_h: jnp.ndarray
     leading: jnp.ndarray | float = 0.0
+    dF_s: jnp.ndarray | float = 0.0
 
 
 def leg(body: Body, q: BodyState, x_f) -> Leg:
@@ -36,6 +38,7 @@ def leg(body: Body, q: BodyState, x_f) -> Leg:
     l = jnp.sqrt(l2)
     theta = trig.atan2(dy, dx)
     thetad = (dx * yd_h - dy * xd_h) / l2
+    ld = (dx * xd_h + dy * yd_h) / l
     return Leg(
         dx=dx,
         dy=dy,
@@ -44,6 +47,7 @@ def leg(body: Body, q: BodyState, x_f) -> Leg:
         theta=theta,
         phi_h=q.phi - theta + jnp.pi,
         phid_h=q.phid - thetad,
+        dF_s=-body.k * ld,
     )
 
 

@@ -21,8 +21,8 @@ path). The design, and why:
 * **Every core.** The cells are split over all local devices (`jax.shard_map`); each device
   runs its own loop, with no collective inside it. On CPU, `devices.use_all_cores` (called by
   the CLI and the benchmarks) makes one device per core.
-* **The stiff neural lags implicitly.** nmF's 1 ms lags are integrated by an IMEX method
-  (`rk`), so the mechanics set the step size.
+* **The stiff neural lags exactly.** nmF's 1 ms lags take exponential stages (`rk.Lags`),
+  exact for a cubic forcing, so their stiffness does not set the step size.
 
 Every lane's result depends on its own start state only (not on the batch, the lane count or
 the device count): identical verdicts, steps and causes on any number of devices.

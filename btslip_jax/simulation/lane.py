@@ -88,17 +88,25 @@ def _phase_args(model, ln: Lane) -> Phase:
 
 
 def _field(model, ph: Phase):
-    """(f, solve) of `rk.attempt`: the vector field, and the implicit neural stage of the legs
-    at a stage's body state."""
+    """(f, neural) of `rk.attempt`: the vector field, and the neural dynamics of the legs at
+    a stage's body state (`rk.Neural`)."""
+    ctrl = ph.controller
 
     def f(t, y):
         return vector_field(model.body, y, t, ph)[0]
 
-    def solve(t, q, z_star, dt):
-        return tuple(ph.controller.neural_implicit(leg(model.body, q, ph.foot[i]), z_star[i],
-                                                   ph.contact[i], dt) for i in (0, 1))
+    def forcing(t, q, z):
+        """(g, dg/dt) of both legs: dg/dt along F_s's rate and dz/dt."""
+        out = []
+        for i in (0, 1):
+            lg, c = leg(model.body, q, ph.foot[i]), ph.contact[i]
+            out.append(jax.jvp(lambda F_s, zi, lg=lg, c=c: ctrl.neural_forcing(
+                lg._replace(F_s=F_s), zi, c), (lg.F_s, z[i]),
+                (lg.dF_s, ctrl.neural_rhs(lg, z[i], c))))
+        return tuple(o[0] for o in out), tuple(o[1] for o in out)
 
-    return f, solve
+    rates = ctrl.neural_rates()
+    return f, rk.Neural((rates, rates), forcing, len(jax.tree.leaves(rates)))
 
 
 def _conditions(model, method, ln: Lane) -> Lane:
@@ -155,10 +163,10 @@ class Trial(NamedTuple):
 def trial(model, method, ln: Lane) -> Trial:
     """One trial step of the lane, its acceptance and what it crossed."""
     ph = _phase_args(model, ln)
-    f, solve = _field(model, ph)
+    f, neural = _field(model, ph)
     h = jnp.minimum(ln.h, ln.t_phase + model.max_phase_time - ln.t)
     f0 = ln.f if method.fsal else f(ln.t, ln.y)
-    att = rk.attempt(method, f, solve, ln.t, ln.y, f0, h, model.rtol, model.atol)
+    att = rk.attempt(method, f, neural, ln.t, ln.y, f0, h, model.rtol, model.atol)
     accepted = att.err < 1.0
     factor = rk.step_factor(att.err, accepted)
     g1 = primary(ln.phase, model.body, att.y1, ln.t + h, ph)
@@ -181,8 +189,10 @@ def at_event(model, method, cfg: Config, ln: Lane, tr: Trial, target, tol) -> La
     att, h, p = tr.att, tr.h, ln.phase
     by_fail = ~tr.fired  # only the failure margin crossed: locate that
 
+    rates = _field(model, ph)[1].rates
+
     def cond(theta):
-        y = rk.dense(method, ln.y, att.k, h, theta)
+        y = rk.dense(method, ln.y, att.k, h, theta, rates)
         g = primary(p, body, y, ln.t + theta * h, ph)
         return jnp.where(by_fail, failure_margin(body, y[0], ph, p)[0], g)
 
@@ -192,7 +202,7 @@ def at_event(model, method, cfg: Config, ln: Lane, tr: Trial, target, tol) -> La
     values = values.at[0].set(jnp.where(by_fail, ln.m, ln.g))
     values = values.at[-1].set(jnp.where(by_fail, tr.m1, tr.g1))
     theta = interpolant_root(values, jnp.asarray(x), jnp.asarray(w))
-    y = rk.dense(method, ln.y, att.k, h, theta)
+    y = rk.dense(method, ln.y, att.k, h, theta, rates)
     t = ln.t + theta * h
     q = y[0]
     at = ln._replace(y=y, t=t, t_phase=t, tries=jnp.zeros_like(ln.tries))

@@ -1,28 +1,22 @@
 """One adaptive Runge-Kutta step with dense output, for the batched engine.
 
-The state is y = (q, z): the body state q and the neural states z. A partitioned (IMEX)
-Runge-Kutta step treats the mechanics explicitly and the neural dynamics implicitly:
-
-    Q_i = q_n + h sum_{j<i} a_E[i,j] dq_j
-    Z_i = z_n + h sum_{j<i} a_I[i,j] dz_j + h gamma dz_i,    (dq_i, dz_i) = f(t_i, Q_i, Z_i),
-
-where the implicit stage equation for Z_i is one implicit-Euler step of the neural ODE from
-the explicit sum, given the stage's legs Q_i: the controller solves it
-(`neural_implicit`; for nmF's chain of first-order lags in closed form). With neural states
-(nmF's 1 ms lags, stiff for an explicit method) the tableau is Kennedy and Carpenter's
-ARK5(4)8L[2]SA (diffrax's KenCarp5), whose L-stable implicit part lets the mechanics, not the
-lags, set the step size; without them (FMCH, quasi-static nmF) the step is Tsit5's, the
+The state is y = (q, z): the body state q and the neural states z. The mechanics q take
+Tsit5's explicit stages (diffrax's tableau and interpolation, read from `diffrax.Tsit5`).
+Neural states (nmF's delay stages and activations, linear lags z' = g - lam z with constant
+rates lam = lags / dP, 1 / T) take exponential stages (`Lags`): each stage integrates its
+lag exactly for a cubic forcing, so a 1 ms lag, stiff for an explicit method, does not set
+the step size. Without neural states (FMCH, quasi-static nmF) the step is plain Tsit5, the
 method of the diffrax steps.
 
-The tableaux and interpolation weights are read from diffrax (`diffrax.Tsit5`,
-`diffrax.KenCarp5`). Step-size control is diffrax's default PID controller (an I controller:
-factor = clip(0.9 err^(-1/5), ...)) on the RMS norm of the error scaled by
-atol + rtol max(|y0|, |y1|) over the components of q and z.
+Step-size control is diffrax's default PID controller (an I controller: factor =
+clip(0.9 err^(-1/5), ...)) on the RMS norm of the error scaled by atol + rtol max(|y0|, |y1|)
+over the components of q and z.
 
-References: Ch. Tsitouras, Comput. Math. Appl. 62 (2011) 770-775; C. A. Kennedy, M. H.
-Carpenter, Appl. Numer. Math. 136 (2019) 183-205 (ARK5(4)8L[2]SA).
+References: Ch. Tsitouras, Comput. Math. Appl. 62 (2011) 770-775; M. Hochbruck,
+A. Ostermann, Exponential integrators, Acta Numer. 19 (2010) 209-286.
 """
 
+import math
 from typing import NamedTuple
 
 import diffrax as dfx
@@ -31,24 +25,23 @@ import jax.numpy as jnp
 import numpy as np
 
 SAFETY, FACTOR_MIN, FACTOR_MAX = 0.9, 0.2, 10.0  # diffrax.PIDController's defaults
-ERROR_ORDER = 5  # both methods: diffrax's error_order
+ERROR_ORDER = 5  # Tsit5's: diffrax's error_order
 
 
 class Method(NamedTuple):
-    """A (possibly additive) Runge-Kutta tableau with s stages.
+    """An explicit Runge-Kutta tableau with s stages, and exponential stages for the lags.
 
-    a_E, a_I: Float[s s] strictly lower explicit / implicit coefficients; gamma: the
-    implicit diagonal (stages 2..s); b, b_err: Float[s]; c: Float[s]; fsal: the last explicit
-    stage is f_E(y1); dense: theta -> Float[s] weights w with y(theta) = y0 + h w . k."""
+    a: Float[s s] strictly lower coefficients; b, b_err, c: Float[s]; fsal: the last stage
+    is f(y1); dense: theta -> Float[s] weights w with y(theta) = y0 + h w . k; lags: the
+    exponential stages of the neural states (`Lags`), or None (every state explicit)."""
 
-    a_E: np.ndarray
-    a_I: np.ndarray | None
-    gamma: float
+    a: np.ndarray
     b: np.ndarray
     b_err: np.ndarray
     c: np.ndarray
     fsal: bool
     dense: object
+    lags: "Lags | None" = None
 
 
 def _square(tab):
@@ -71,32 +64,101 @@ def _weights(interpolation, k, s):
 def _tsit5():
     tab = dfx.Tsit5.tableau
     s = len(tab.b_sol)
-    return Method(_square(tab), None, 0.0, np.asarray(tab.b_sol), np.asarray(tab.b_error),
+    return Method(_square(tab), np.asarray(tab.b_sol), np.asarray(tab.b_error),
                   np.concatenate([[0.0], tab.c]), True,
                   _weights(dfx.Tsit5.interpolation_cls, np.eye(s), s))
 
 
-def _kencarp5():
-    e, i = dfx.KenCarp5.tableau.tableaus
-    s = len(e.b_sol)
-    a_I = _square(i)
-    return Method(_square(e), a_I, float(i.a_diagonal[1]), np.asarray(e.b_sol),
-                  np.asarray(e.b_error), np.concatenate([[0.0], e.c]), False,
-                  _weights(dfx.KenCarp5.interpolation_cls, (np.eye(s), np.zeros((s, s))), s))
+PHI_SERIES = 1.0
+"""|z| below which `phis` sums the Taylor series of its highest phi (and recurs downward)."""
+PHI_TERMS = 15
+"""Terms of that series: the first left out is below 4e-15 of the sum for K >= 4."""
+
+
+def phis(z, K):
+    """[phi_0(z), ..., phi_K(z)] (each shaped like z) for z <= 0: phi_0 = e^z, phi_{k+1}(z) =
+    (phi_k(z) - 1/k!) / z, phi_k(0) = 1/k!. For |z| >= PHI_SERIES that forward recurrence (its
+    error grows by at most prod (k+1)/|z| <= (K+1)!); below, phi_K from its Taylor series
+    sum_n z^n / (n+K)! (Horner's scheme), then phi_k = 1/k! + z phi_{k+1} downward. Only
+    multiplications, additions and one division and exp (vectorized by XLA). (M. Hochbruck,
+    A. Ostermann, Acta Numer. 19 (2010) 209-286, eq. 2.10.)"""
+    small = jnp.abs(z) < PHI_SERIES
+    zs = jnp.where(small, z, 0.0)
+    total = jnp.full_like(zs, 1.0 / math.factorial(PHI_TERMS - 1 + K))
+    for n in range(PHI_TERMS - 2, -1, -1):
+        total = total * zs + 1.0 / math.factorial(n + K)
+    down = [total]
+    for k in range(K - 1, -1, -1):
+        down.insert(0, 1.0 / math.factorial(k) + zs * down[0])
+    zl = jnp.where(small, -1.0, z)
+    inv = 1.0 / zl
+    up = [jnp.exp(zl)]
+    for k in range(K):
+        up.append((up[-1] - 1.0 / math.factorial(k)) * inv)
+    return [jnp.where(small, a, b) for a, b in zip(down, up, strict=True)]
+
+
+class Lags(NamedTuple):
+    """Exponential stages for neural states z' = g - lam z with constant rates lam >= 0 and
+    a forcing g that depends on the body state and on the components before it (in leaf
+    order) only (`AbstractController.neural_forcing`). Stage i is the exact solution at its
+    node c_i for a forcing polynomial P_i in sigma = (t - t0) / h:
+
+        Z_i = e^(-x c_i) z0 + h sum_m a_m int_0^c_i e^(-x (c_i - sigma)) sigma^m dsigma,
+
+    x = lam h, where P_i is the cubic Hermite interpolant of g and dg/dt at the step's start
+    and at the stage itself (its stage state Q_i, Z_i). So a stiff lag costs nothing
+    (x -> inf: Z_i -> g_i / lam, the quasi-steady value at the stage's own state), and Z_i
+    depends on no other stage: the mechanics' stages stay Tsit5's, whose stage order (1)
+    does not enter the lags. The stage's own data depend on Z_i only down the chain, so as
+    many substitutions as a leg has components solve for it exactly.
+
+    vinv: per stage, the inverse confluent Vandermonde matrix, a = vinv @ (g(0), h g'(0),
+    g(c_i), h g'(c_i))."""
+
+    vinv: tuple
+
+
+def _hermite(theta):
+    """Inverse confluent Vandermonde matrix of the data (P(0), P'(0), P(theta), P'(theta))."""
+    m = np.arange(4)
+    return np.linalg.inv(np.array([np.eye(4)[0], np.eye(4)[1], theta ** m,
+                                   m * theta ** np.maximum(m - 1, 0)]))
+
+
+def lag_weights(vinv, theta, x):
+    """([W_j], e^(-x theta)): Z(theta) = e^(-x theta) z0 + h sum_j W_j data_j for the
+    polynomial forcing a = vinv @ data, with int_0^theta e^(-x (theta - s)) s^m ds =
+    theta^(m+1) m! phi_(m+1)(-x theta). theta in [0, 1], x = lam h."""
+    n = vinv.shape[0]
+    ph = phis(-x * theta, n)
+    M = [theta ** (m + 1) * math.factorial(m) * ph[m + 1] for m in range(n)]
+    return [sum(float(vinv[m, j]) * M[m] for m in range(n)) for j in range(n)], ph[0]
 
 
 TSIT5 = _tsit5()
-KENCARP5 = _kencarp5()
+TSIT5_LAGS = TSIT5._replace(lags=Lags(tuple(_hermite(float(c)) for c in TSIT5.c[1:])))
 
 
 def method_for(z) -> Method:
-    """KenCarp5 (IMEX) for a state with neural states z (any non-empty leaf), else Tsit5."""
-    return KENCARP5 if any(np.size(a) for a in jax.tree.leaves(z)) else TSIT5
+    """TSIT5_LAGS for a state with neural states z (any non-empty leaf), else TSIT5."""
+    return TSIT5_LAGS if any(np.size(a) for a in jax.tree.leaves(z)) else TSIT5
+
+
+class Neural(NamedTuple):
+    """What the exponential stages ask of the neural dynamics z' = g - lam z of both legs:
+    rates, lam (a pytree like z, 1/s; a leaf object shared by components of one rate lets
+    their weights be computed once), and forcing(t, Q, Z) -> (g, dg/dt along the flow)
+    (pytrees like z), whose components depend on each other down chains of at most depth."""
+
+    rates: object
+    forcing: object
+    depth: int = 1
 
 
 class Attempt(NamedTuple):
     """One trial step: y1, the scaled error norm, the stage derivatives k (for the dense
-    output) and f(t1, y1) if the method is FSAL."""
+    output; with `Lags`, (k, Hermite data)) and f(t1, y1) if the method is FSAL."""
 
     y1: tuple
     err: jnp.ndarray
@@ -104,26 +166,136 @@ class Attempt(NamedTuple):
     f1: tuple | None
 
 
-def attempt(method: Method, f, solve, t, y0, f0, h, rtol, atol) -> Attempt:
-    """Trial step of size h from (t, y0 = (q, z)) with f0 = f(t, y0).
-
-    f(t, (q, z)) -> (dq, dz); solve(t, Q, Z_star, dt) -> Z, the neural state with
-    Z = Z_star + dt dz(t, Q, Z) (used by implicit methods only)."""
+def attempt(method: Method, f, neural: Neural | None, t, y0, f0, h, rtol, atol) -> Attempt:
+    """Trial step of size h from (t, y0 = (q, z)) with f0 = f(t, y0); f(t, (q, z)) ->
+    (dq, dz); neural: the lags' rates and forcing (methods with `Lags` only)."""
     m = method
+    if m.lags is not None:
+        return _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol)
     ks = [f0]
     for i in range(1, len(m.b)):
-        ti = t + m.c[i] * h
-        Q = _combine(y0[0], h, m.a_E[i, :i], [k[0] for k in ks])
-        if m.a_I is None:
-            Z = _combine(y0[1], h, m.a_E[i, :i], [k[1] for k in ks])
-        else:
-            Z = solve(ti, Q, _combine(y0[1], h, m.a_I[i, :i], [k[1] for k in ks]),
-                      h * m.gamma)
-        ks.append(f(ti, (Q, Z)))
+        ks.append(f(t + m.c[i] * h, _combine(y0, h, m.a[i, :i], ks)))
     y1 = _combine(y0, h, m.b, ks)
     err = error_norm(_combine(jax.tree.map(jnp.zeros_like, y0), h, m.b_err, ks), y0, y1,
                      rtol, atol)
     return Attempt(y1, err, ks, ks[-1] if m.fsal else None)
+
+
+def _distinct(rates):
+    """(the distinct leaves of rates, by object; back), where back(values) puts one value
+    per distinct leaf at every leaf that is that object."""
+    leaves, tree = jax.tree.flatten(rates)
+    distinct = list({id(r): r for r in leaves}.values())
+
+    def back(values):
+        by_id = {id(r): v for r, v in zip(distinct, values, strict=True)}
+        return jax.tree.unflatten(tree, [by_id[id(r)] for r in leaves])
+
+    return distinct, back
+
+
+def _per_rate(fn, rates):
+    """fn(lam) at each leaf lam of rates, computed once per distinct rate (leaf object)."""
+    distinct, back = _distinct(rates)
+    return back([fn(r) for r in distinct])
+
+
+class _Weights(NamedTuple):
+    """One rate's weights for a step: per stage `lag_weights` at its node, those of the
+    midpoint (the error estimate's dense output) and `_correction`."""
+
+    stages: list
+    mid: tuple
+    correction: jnp.ndarray
+
+
+def _step_weights(m, rates, h):
+    """The `_Weights` of every leaf of rates (a pytree like z), computed once per distinct
+    rate (leaf object) and inside a loop of one trip that XLA cannot count (it depends on
+    the traced rates), so that they are buffers: XLA's CPU fusion would otherwise copy
+    their exponentials and series into every consumer, every neural component of every
+    stage and substitution (docs/engine.md, "Exponential lags, kept": a quarter more
+    instructions, and sweeps about 1.5x slower)."""
+    distinct, back = _distinct(rates)
+
+    def weights(_, carry):
+        out = []
+        for r in distinct:
+            x = r * h
+            out.append(_Weights([lag_weights(m.lags.vinv[i - 1], float(m.c[i]), x)
+                                 for i in range(1, len(m.b))],
+                                lag_weights(m.lags.vinv[-1], 0.5, x),
+                                _correction(phis(-x, 5))))
+        return out
+
+    zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype),
+                         jax.eval_shape(lambda: weights(0, None)))
+    trips = jnp.where(jnp.any(jnp.isnan(distinct[0])), 2, 1)  # 1; its value is the same for 2
+    return back(jax.lax.fori_loop(0, trips, weights, zeros))
+
+
+def _pick(W, part):
+    """part(w) for each rate's `_Weights` w of the pytree W."""
+    return jax.tree.map(part, W, is_leaf=lambda x: isinstance(x, _Weights))
+
+
+def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
+    """`attempt` with the neural states z by the exponential stages m.lags, q by m's explicit
+    tableau, leaf by leaf. The error of z: the forcing's defect d = g(t0 + h/2) - P(1/2) at
+    the midpoint of the step's dense output (q by m's interpolation, z by the last stage's
+    formula) times the effect on z1 of the quartic correction d 16 sigma^2 (1 - sigma)^2
+    that removes it. k is (the stage derivatives, the Hermite data of the last stage's
+    forcing polynomial: g(0), h g'(0), g(1), h g'(1), pytrees like z)."""
+    q0, z0 = y0
+
+    def data(ti, Q, Z):
+        """g and h dg/dt at a state."""
+        g, gd = neural.forcing(ti, Q, Z)
+        return g, jax.tree.map(lambda x: h * x, gd)
+
+    W = _step_weights(m, neural.rates, h)
+    start = data(t, q0, z0)
+    ks, Z = [f0], z0
+    for i in range(1, len(m.b)):
+        ti = t + m.c[i] * h
+        Q = _combine(q0, h, m.a[i, :i], [k[0] for k in ks])
+        Wi = _pick(W, lambda w, i=i: w.stages[i - 1])
+        known = jax.tree.map(lambda z, w, a, b: w[1] * z + h * (w[0][0] * a + w[0][1] * b),
+                             z0, Wi, *start)
+        for _ in range(neural.depth):
+            own = data(ti, Q, Z)
+            Z = jax.tree.map(lambda k, w, a, b: k + h * (w[0][2] * a + w[0][3] * b),
+                             known, Wi, *own)
+        ks.append(f(ti, (Q, Z)))
+    hermite = start + data(t + h, Q, Z)
+    q1 = _combine(q0, h, m.b, [k[0] for k in ks])
+    z_mid, P_mid = _lag_dense(m, hermite, _pick(W, lambda w: w.mid), z0, h, 0.5)
+    q_mid = _weighted(q0, h, m.dense(0.5), [k[0] for k in ks])
+    g_mid = neural.forcing(t + h / 2, q_mid, z_mid)[0]
+    err = (_combine(jax.tree.map(jnp.zeros_like, q0), h, m.b_err, [k[0] for k in ks]),
+           jax.tree.map(lambda g, P, e: 16 * h * (g - P) * e, g_mid, P_mid,
+                        _pick(W, lambda w: w.correction)))
+    y1 = (q1, Z)
+    return Attempt(y1, error_norm(err, y0, y1, rtol, atol), (ks, hermite), ks[-1])
+
+
+def _correction(ph):
+    """The effect on z1 of the forcing 16 sigma^2 (1 - sigma)^2 (in units of h d), from
+    phi_3..phi_5 of -lam h."""
+    return 2 * ph[3] - 12 * ph[4] + 24 * ph[5]
+
+
+def _lag_dense(m, hermite, W, z0, h, theta):
+    """(z(theta), P(theta)): the last stage's formula and its forcing polynomial at theta,
+    with W the `lag_weights` at theta of each component (a pytree like z)."""
+    vinv = m.lags.vinv[-1]
+    z = jax.tree.map(lambda z, w, *d: w[1] * z + h * sum(wj * dj for wj, dj in
+                                                           zip(w[0], d, strict=True)),
+                     z0, W, *hermite)
+    p = [sum(float(vinv[k, j]) * theta ** k for k in range(vinv.shape[0]))
+         for j in range(vinv.shape[1])]  # P(theta) = sum_j p_j data_j
+    return z, jax.tree.map(lambda *d: sum(pj * dj for pj, dj in zip(p, d, strict=True)),
+                           *hermite)
 
 
 def _combine(y0, h, coeffs, ks):
@@ -155,8 +327,19 @@ def step_factor(err, accepted):
     return jnp.clip(fac, lo, hi)
 
 
-def dense(method: Method, y0, k, h, theta):
-    """y(t0 + theta h) from the step's dense output (theta in [0, 1])."""
+def dense(method: Method, y0, k, h, theta, rates=None):
+    """y(t0 + theta h) from the step's dense output (theta in [0, 1]); with `Lags`, z(theta)
+    is the last stage's exponential formula at theta, for the rates lam (`Neural.rates`)."""
     w = method.dense(theta)
+    if method.lags is None:
+        return _weighted(y0, h, w, k)
+    ks, hermite = k
+    W = _per_rate(lambda r: lag_weights(method.lags.vinv[-1], theta, r * h), rates)
+    return (_weighted(y0[0], h, w, [kj[0] for kj in ks]),
+            _lag_dense(method, hermite, W, y0[1], h, theta)[0])
+
+
+def _weighted(y0, h, w, ks):
+    """y0 + h sum_j w_j k_j over pytrees (w traced)."""
     return jax.tree.map(lambda y, *kk: y + h * sum(w[j] * kj for j, kj in enumerate(kk)),
-                        y0, *k)
+                        y0, *ks)

@@ -16,6 +16,7 @@ import abc
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import numpy as np
 
 from btslip_jax.mechanics.legs import Leg
@@ -44,13 +45,21 @@ class AbstractController(eqx.Module):
         simulator sets it at every mid-stance section (0 for the swing leg)."""
 
     @abc.abstractmethod
-    def neural_rhs(self, lg: Leg, z, contact):
-        """dz/dt of one leg; contact is 1 in stance, 0 in swing."""
+    def neural_rates(self):
+        """The constant rates lam (1/s; a pytree like the neural state) of its dynamics
+        dz/dt = g - lam z (`neural_forcing`)."""
 
     @abc.abstractmethod
-    def neural_implicit(self, lg: Leg, z_star, contact, dt):
-        """z with z = z_star + dt neural_rhs(lg, z, contact): the implicit stage of the
-        batched engine's IMEX step (for stiff neural dynamics; exact if you can)."""
+    def neural_forcing(self, lg: Leg, z, contact):
+        """The forcing g of dz/dt = g - lam z of one leg (contact: 1 in stance, 0 in swing).
+        It may depend on the leg through its force F_s only, and on each component of z
+        through the components before it (in leaf order) only: the batched engine's
+        exponential step integrates each component as a lag of its forcing."""
+
+    def neural_rhs(self, lg: Leg, z, contact):
+        """dz/dt = g - lam z of one leg."""
+        return jax.tree.map(lambda g, lam, zi: g - lam * zi,
+                            self.neural_forcing(lg, z, contact), self.neural_rates(), z)
 
     @abc.abstractmethod
     def gains(self):
@@ -81,11 +90,11 @@ class AbstractReflexFree(AbstractController):
     def neural_rest(self, F_s):
         return NO_STATE
 
-    def neural_rhs(self, lg: Leg, z, contact):
-        return z
+    def neural_rates(self):
+        return NO_STATE
 
-    def neural_implicit(self, lg: Leg, z_star, contact, dt):
-        return z_star
+    def neural_forcing(self, lg: Leg, z, contact):
+        return z
 
 
 class AbstractUnclocked(AbstractController):

@@ -103,18 +103,23 @@ class NMF(AbstractUnclocked):
     def torque(self, lg: Leg, z, t_stance):
         return self.muscle_torque(lg, *self.activations(lg, z))
 
-    def neural_rhs(self, lg: Leg, z, contact):
-        """dz/dt: (dP / lags) dF_1/dt = F_s - F_1 (swing leg: F_s = 0), then each stage lags
-        the one before; T dA/dt = Sat(STIM0 + G F_lags) - A."""
+    def neural_rates(self):
+        """lam (1/s): lags / dP for each stage of the delay, 1 / T for the activations."""
+        if not self.dynamics:
+            return NO_STATE
+        rate, inv_T = self.lags / self.dP, 1.0 / self.T  # one object per distinct rate
+        return NMFState(F_d=(rate,) * self.lags, A_RF=inv_T, A_HAM=inv_T)
+
+    def neural_forcing(self, lg: Leg, z, contact):
+        """g of dz/dt = g - lam z: (dP / lags) dF_1/dt = F_s - F_1 (swing leg: F_s = 0), each
+        stage lags the one before, and T dA/dt = Sat(STIM0 + G F_lags) - A."""
         if not self.dynamics:
             return z
         rate = self.lags / self.dP
         inputs = (contact * lg.F_s,) + z.F_d[:-1]
-        return NMFState(
-            F_d=tuple((u - f) * rate for u, f in zip(inputs, z.F_d, strict=True)),
-            A_RF=(self.RF.stimulation(z.F_d[-1]) - z.A_RF) / self.T,
-            A_HAM=(self.HAM.stimulation(z.F_d[-1]) - z.A_HAM) / self.T,
-        )
+        return NMFState(F_d=tuple(rate * u for u in inputs),
+                        A_RF=self.RF.stimulation(z.F_d[-1]) / self.T,
+                        A_HAM=self.HAM.stimulation(z.F_d[-1]) / self.T)
 
     def neural_rest(self, F_s):
         """Quasi-steady neural state for a leg force F_s (0 for a swing leg)."""
@@ -122,21 +127,6 @@ class NMF(AbstractUnclocked):
             return NO_STATE
         return NMFState(F_d=(F_s,) * self.lags, A_RF=self.RF.stimulation(F_s),
                         A_HAM=self.HAM.stimulation(F_s))
-
-    def neural_implicit(self, lg: Leg, z_star, contact, dt):
-        """z with z = z_star + dt neural_rhs(lg, z, contact): an implicit-Euler step of the
-        lags, solved in closed form down the chain (each stage, then the activations)."""
-        if not self.dynamics:
-            return z_star
-        b = dt * self.lags / self.dP
-        u, F_d = contact * lg.F_s, []
-        for f_star in z_star.F_d:
-            u = (f_star + b * u) / (1.0 + b)
-            F_d.append(u)
-        a = dt / self.T
-        return NMFState(F_d=tuple(F_d),
-                        A_RF=(z_star.A_RF + a * self.RF.stimulation(u)) / (1.0 + a),
-                        A_HAM=(z_star.A_HAM + a * self.HAM.stimulation(u)) / (1.0 + a))
 
     def state_from_leaves(self, leaves):
         """The neural state from its leaves in order (e.g. a row of `Trajectory.z`)."""

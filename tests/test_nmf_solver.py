@@ -1,0 +1,120 @@
+"""The engine's exponential lags (rk.TSIT5_LAGS): phi functions against quadrature, the step's
+order and error estimate on stiff lags against exact and tight reference solutions (the engine
+with it against `walk` at rtol 1e-10: tests/test_engine_nmf.py)."""
+
+import diffrax as dfx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+from scipy.integrate import quad
+
+import btslip_jax as bj
+from btslip_jax.simulation import lane, rk
+from btslip_jax.simulation.dynamics import Phase, start_of_step, swing_foot_x
+from btslip_jax.simulation.phases import SINGLE_A, contact
+
+S_SEED = np.array([1.0237, 1.0901, 0.0010, 1.5716, 0.0303])  # near the nmF gait
+
+
+def test_phis_equal_quadrature():
+    """phi_k(z) = int_0^1 e^(z (1 - s)) s^(k-1) / (k-1)! ds on both sides of PHI_SERIES."""
+    from math import factorial
+
+    z = np.array([0.0, -1e-3, -0.5, -1.999, -2.0, -3.0, -10.0, -200.0])
+    got = np.asarray(rk.phis(jnp.asarray(z), 6))
+    np.testing.assert_allclose(got[0], np.exp(z), rtol=1e-12)
+    for k in range(1, 7):
+        want = [quad(lambda s, zz=zz, k=k: np.exp(zz * (1 - s)) * s ** (k - 1)
+                     / factorial(k - 1), 0, 1, epsabs=0, epsrel=1e-13, limit=200)[0]
+                for zz in z]
+        np.testing.assert_allclose(got[k], want, rtol=1e-11)
+
+
+def _lag_problem(eps):
+    """q' = -q, eps z' = q - z: z = (e^-t - e^(-t/eps)) / (1 - eps) from q = 1, z = 0; its
+    `rk.Neural`: rate 1 / eps, forcing q / eps and its rate -q / eps."""
+    def f(t, y):
+        return (-y[0], (y[0] - y[1]) / eps)
+
+    neural = rk.Neural(rates=jnp.ones(1) / eps, forcing=lambda t, q, z: (q / eps, -q / eps))
+
+    def exact(t):
+        return (jnp.exp(-t) * jnp.ones(1),
+                (jnp.exp(-t) - jnp.exp(-t / eps)) / (1 - eps) * jnp.ones(1))
+
+    return f, neural, exact
+
+
+@pytest.mark.parametrize("eps, min_order", [(1e-3, 2.0), (0.5, 4.5)])
+def test_lag_local_error_order(eps, min_order):
+    """One step from the exact state at t = 0.1 s, h = 5 .. 40 ms: non-stiff (eps = 0.5 s),
+    the error of z falls like h^5 or faster (cubic Hermite forcing of an exact lag); stiff
+    (eps = 1 ms, h / eps = 5 .. 40), where the error is that of the quasi-steady limit, at
+    most 1e-9 (z ~ 1) and still falling (exponential methods' order drops in the stiff
+    regime, their error constant with it); the error estimate is within a factor 30 of the
+    true error."""
+    f, neural, exact = _lag_problem(eps)
+    t0 = 0.1
+    y0 = exact(t0)
+    errs, ests = [], []
+    for h in (0.04, 0.02, 0.01, 0.005):
+        a = rk.attempt(rk.TSIT5_LAGS, f, neural, t0, y0, f(t0, y0), h, 1e-12, 1e-12)
+        e = abs(float(a.y1[1][0] - exact(t0 + h)[1][0]))
+        errs.append(e)
+        ests.append(float(a.err) * (1e-12 + 1e-12 * abs(float(a.y1[1][0]))) * np.sqrt(2))
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > min_order) and max(errs) < 1e-9, (errs, orders)
+    ratio = np.array(ests) / np.array(errs)
+    assert np.all((ratio > 1 / 30) & (ratio < 30)), ratio
+
+
+def test_dense_output_ends_and_middle():
+    f, neural, exact = _lag_problem(1e-3)
+    y0 = exact(0.1)
+    h = 0.01
+    a = rk.attempt(rk.TSIT5_LAGS, f, neural, 0.1, y0, f(0.1, y0), h, 1e-6, 1e-8)
+    for theta, want in ((0.0, y0), (1.0, a.y1)):
+        got = rk.dense(rk.TSIT5_LAGS, y0, a.k, h, theta, neural.rates)
+        for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_allclose(g, w, rtol=1e-13, atol=1e-15)
+    mid = rk.dense(rk.TSIT5_LAGS, y0, a.k, h, 0.5, neural.rates)
+    np.testing.assert_allclose(mid[1], exact(0.1 + h / 2)[1], rtol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def nmf_stance():
+    """(f, y0, t0) of nmF at 50 ms into single support from the gait seed."""
+    model = bj.nmf()
+    S = jnp.asarray(S_SEED)
+    q, z = start_of_step(model.body, model.controller, S)
+    zero = jnp.zeros(())
+    ph = Phase(model.controller, (zero, swing_foot_x(model.body, q)), contact(SINGLE_A),
+               (zero, zero))
+    f, neural = lane._field(model, ph)
+    return f, neural, _reference(f, 0.0, (q, z), 0.05), 0.05
+
+
+def _reference(f, t0, y0, t1):
+    sol = dfx.diffeqsolve(dfx.ODETerm(lambda t, y, a: f(t, y)), dfx.Tsit5(), t0, t1, 1e-5, y0,
+                          stepsize_controller=dfx.PIDController(rtol=1e-13, atol=1e-13),
+                          max_steps=100000)
+    return jax.tree.map(lambda a: a[-1], sol.ys)
+
+
+def test_nmf_step_against_tight_reference(nmf_stance):
+    """nmF's 1 ms lags in stance: at h = 2 and 8 ms the step's error (max over components, in
+    units of atol + rtol |y|, rtol 1e-6, atol 1e-8) is below 1e-2 and 1, where KenCarp5's is
+    above 1 and 100 (docs/engine.md), and the error estimate is within a factor 30 of it."""
+    f, neural, y0, t0 = nmf_stance
+    step = jax.jit(lambda h: rk.attempt(rk.TSIT5_LAGS, f, neural, t0, y0, f(t0, y0), h, 1e-6,
+                                        1e-8))
+    for h, bound in ((0.002, 1e-2), (0.008, 1.0)):
+        a = step(h)
+        ref = ravel_pytree(_reference(f, t0, y0, t0 + h))[0]
+        got = ravel_pytree(a.y1)[0]
+        scale = 1e-8 + 1e-6 * np.maximum(np.abs(ref), np.abs(ravel_pytree(y0)[0]))
+        err = np.max(np.abs(got - ref) / scale)
+        assert err < bound, (h, err)
+        assert err / 30 < float(a.err) < 30 * err, (h, err, float(a.err))
