@@ -2,13 +2,12 @@
 order and error estimate on stiff lags against exact and tight reference solutions (the engine
 with it against `walk` at rtol 1e-10: tests/test_engine_nmf.py)."""
 
-import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
-from scipy.integrate import quad
+from scipy.integrate import quad, solve_ivp
 
 import btslip_jax as bj
 from btslip_jax.simulation import lane, rk
@@ -85,7 +84,8 @@ def test_dense_output_ends_and_middle():
 
 @pytest.fixture(scope="module")
 def nmf_stance():
-    """(f, y0, t0) of nmF at 50 ms into single support from the gait seed."""
+    """(f, neural, y0, t0, reference) of nmF at 50 ms into single support from the gait
+    seed; reference(t0, y0, t1): the state at t1 (`_reference`)."""
     model = bj.nmf()
     S = jnp.asarray(S_SEED)
     q, z = start_of_step(model.body, model.controller, S)
@@ -93,26 +93,36 @@ def nmf_stance():
     ph = Phase(model.controller, (zero, swing_foot_x(model.body, q)), contact(SINGLE_A),
                (zero, zero))
     f, neural = lane._field(model, ph)
-    return f, neural, _reference(f, 0.0, (q, z), 0.05), 0.05
+    reference = _reference(f, (q, z))
+    return f, neural, reference(0.0, (q, z), 0.05), 0.05, reference
 
 
-def _reference(f, t0, y0, t1):
-    sol = dfx.diffeqsolve(dfx.ODETerm(lambda t, y, a: f(t, y)), dfx.Tsit5(), t0, t1, 1e-5, y0,
-                          stepsize_controller=dfx.PIDController(rtol=1e-13, atol=1e-13),
-                          max_steps=100000)
-    return jax.tree.map(lambda a: a[-1], sol.ys)
+def _reference(f, like):
+    """(t0, y0, t1) -> y(t1): scipy's DOP853 at rtol = atol = 1e-13 on f (y a pytree like
+    `like`), an independent reference."""
+    unravel = ravel_pytree(like)[1]
+    rhs = jax.jit(lambda t, v: ravel_pytree(f(t, unravel(v)))[0])
+
+    def solve(t0, y0, t1):
+        sol = solve_ivp(lambda t, v: np.asarray(rhs(t, v)), (t0, t1),
+                        np.asarray(ravel_pytree(y0)[0]), method="DOP853", rtol=1e-13,
+                        atol=1e-13)
+        assert sol.success, sol.message
+        return unravel(jnp.asarray(sol.y[:, -1]))
+
+    return solve
 
 
 def test_nmf_step_against_tight_reference(nmf_stance):
     """nmF's 1 ms lags in stance: at h = 2 and 8 ms the step's error (max over components, in
     units of atol + rtol |y|, rtol 1e-6, atol 1e-8) is below 1e-2 and 1, where KenCarp5's is
     above 1 and 100 (docs/engine.md), and the error estimate is within a factor 30 of it."""
-    f, neural, y0, t0 = nmf_stance
-    step = jax.jit(lambda h: rk.attempt(rk.TSIT5_LAGS, f, neural, t0, y0, f(t0, y0), h, 1e-6,
-                                        1e-8))
+    f, neural, y0, t0, reference = nmf_stance
+    f0 = f(t0, y0)
     for h, bound in ((0.002, 1e-2), (0.008, 1.0)):
-        a = step(h)
-        ref = ravel_pytree(_reference(f, t0, y0, t0 + h))[0]
+        # op by op: compiled with the model as constants, XLA takes 40 s over it
+        a = rk.attempt(rk.TSIT5_LAGS, f, neural, t0, y0, f0, h, 1e-6, 1e-8)
+        ref = ravel_pytree(reference(t0, y0, t0 + h))[0]
         got = ravel_pytree(a.y1)[0]
         scale = 1e-8 + 1e-6 * np.maximum(np.abs(ref), np.abs(ravel_pytree(y0)[0]))
         err = np.max(np.abs(got - ref) / scale)
