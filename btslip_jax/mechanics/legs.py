@@ -14,8 +14,8 @@ class Leg(NamedTuple):
     d = (dx, dy) is the foot->hip vector (m), l its length (m), F_s the axial spring force
     (N, positive in compression) and dF_s its rate (N/s, -k dl/dt), theta the leg angle
     (rad), phi_h the hip angle (phi - theta + pi, rad; docs/conventions.md) and phid_h its
-    rate (rad/s). leading: 1 for
-    the front leg of a double support (the later touchdown; set by `dynamics.forces`), else 0.
+    rate (rad/s). leading: 1 for the front leg of a double support (the later touchdown; set
+    by `dynamics.forces`), else 0.
     """
 
     dx: jnp.ndarray
