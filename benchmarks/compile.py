@@ -1,7 +1,8 @@
 """Where the first engine call's time goes: tracing, lowering, XLA compilation, first run.
 
     python benchmarks/compile.py [--models fmch nmf] [--devices 1 2] [--grid anchor]
-                                 [--rtol 1e-6] [--note TEXT] [--out benchmarks/results]
+                                 [--cells N] [--rtol 1e-6] [--note TEXT]
+                                 [--out benchmarks/results]
 
 For each model and device count, a fresh process (that many JAX CPU devices,
 `bj.use_all_cores`) builds the engine's call as `walk_cells` does for the grid's cells (the
@@ -16,7 +17,9 @@ event of `jax.monitoring` is counted and saved: no hit, so the figures are a col
 the optimized HLO (``compiled.as_text()``) it counts instructions, while loops and fusions.
 Prints a table and saves benchmarks/results/compile.json (--note: free text saved with it).
 --tail-shrink N sets `device_loop.TAIL_SHRINK` in the child (1: no tail loop, one while loop
-instead of two) and saves compile_tail<N>.json instead.
+instead of two) and saves compile_tail<N>.json instead; --cells N takes the grid's first N
+starts (nearest the gait first, as `basin` orders them: a small sweep, whose chunk
+`engine.chunk_for` sizes) and saves compile_cells<N>.json.
 """
 
 import argparse
@@ -157,6 +160,8 @@ def main():
     ap.add_argument("--models", nargs="+", default=["fmch", "nmf"], choices=["fmch", "nmf"])
     ap.add_argument("--devices", type=int, nargs="+", default=None)
     ap.add_argument("--grid", default="anchor", choices=["anchor", "paper", "coarse", "fine"])
+    ap.add_argument("--cells", type=int, default=0,
+                    help="only the grid's first N starts, nearest the gait first (0: all)")
     ap.add_argument("--rtol", type=float, default=1e-6)
     ap.add_argument("--note", default="", help="free text saved with the results")
     ap.add_argument("--tail-shrink", type=int, default=0,
@@ -171,6 +176,7 @@ def main():
         return child(args)
 
     from btslip_jax import cache
+    from btslip_jax.analysis.basin import nearest_first
     from btslip_jax.analysis.gait import find_gait
 
     devices = args.devices or sorted({1, len(os.sched_getaffinity(0))})
@@ -180,13 +186,19 @@ def main():
         for m in args.models:
             g = find_gait(build(m))
             path = str(Path(tmp) / f"{m}.npy")
-            np.save(path, starts(build(m, rtol=args.rtol, atol=args.rtol / 100), g.S, phi, phid))
+            S0 = starts(build(m, rtol=args.rtol, atol=args.rtol / 100), g.S, phi, phid)
+            if args.cells:
+                P, PD = np.meshgrid(phi, phid, indexing="ij")
+                S0 = S0[nearest_first(P.ravel(), PD.ravel(), g.S[3])][: args.cells]
+            np.save(path, S0)
             rows += [run_child(args, m, d, path, g.speed) for d in devices]
     load["end"] = os.getloadavg()
     print_table(rows, args.note)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / (f"compile_tail{args.tail_shrink}.json" if args.tail_shrink else "compile.json")
+    name = "compile" + (f"_tail{args.tail_shrink}" if args.tail_shrink else "") + \
+        (f"_cells{args.cells}" if args.cells else "")
+    path = out / f"{name}.json"
     path.write_text(json.dumps({
         "note": args.note, "grid": args.grid, "cores": len(os.sched_getaffinity(0)),
         "load_average_1_5_15_min": load,

@@ -13,7 +13,7 @@ that filters also asserts that most of its starts pass the filter, so it cannot 
 
 import numpy as np
 
-from btslip_jax.simulation.engine import walk_cells
+from btslip_jax.simulation.engine import SMALL, walk_cells
 
 EPS = 1e-7
 """The margin: an absolute perturbation of each section component (m/s, m, m/s, rad, rad/s),
@@ -23,13 +23,15 @@ location."""
 
 def with_margin(model, S0, target, steps=50, eps=EPS):
     """Bool[N]: rows of S0 (Float[N 5]) whose (steps, cause, stable) from the engine are the
-    same at the 10 starts S0 +- eps e_i."""
+    same at the 10 starts S0 +- eps e_i. Walked in chunks of `engine.SMALL` cells: the narrow
+    program that the tests' small sweeps compile too (one compilation per model kind, where
+    a chunk of 256 or more would be another)."""
     S0 = np.asarray(S0, float)
     n = len(S0)
     offsets = np.concatenate([np.eye(5), -np.eye(5)]) * eps
     near = (S0[:, None, :] + offsets[None]).reshape(-1, 5)
     cells = walk_cells(model, np.concatenate([S0, near]), steps=steps, target_speed=target,
-                       progress=False)[0]
+                       chunk_size=SMALL, progress=False)[0]
     out = np.stack([np.asarray(cells.steps), np.asarray(cells.cause),
                     np.asarray(cells.stable)], 1)
     return np.all(out[n:].reshape(n, 10, 3) == out[:n, None], axis=(1, 2))

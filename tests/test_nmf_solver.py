@@ -11,7 +11,7 @@ from scipy.integrate import quad, solve_ivp
 
 import btslip_jax as bj
 from btslip_jax.simulation import lane, rk
-from btslip_jax.simulation.dynamics import Phase, start_of_step, swing_foot_x
+from btslip_jax.simulation.dynamics import Phase, start_of_step, swing_foot_x, vector_field
 from btslip_jax.simulation.phases import SINGLE_A, contact
 
 S_SEED = np.array([1.0237, 1.0901, 0.0010, 1.5716, 0.0303])  # near the nmF gait
@@ -92,8 +92,8 @@ def nmf_stance():
     zero = jnp.zeros(())
     ph = Phase(model.controller, (zero, swing_foot_x(model.body, q)), contact(SINGLE_A),
                (zero, zero))
-    f, neural = lane._field(model, ph)
-    reference = _reference(f, (q, z))
+    f, neural = lane._field(model, rk.TSIT5_LAGS, ph)  # dq alone: the step reads no dz
+    reference = _reference(lambda t, y: vector_field(model.body, y, t, ph)[0], (q, z))
     return f, neural, reference(0.0, (q, z), 0.05), 0.05, reference
 
 
@@ -128,3 +128,27 @@ def test_nmf_step_against_tight_reference(nmf_stance):
         err = np.max(np.abs(got - ref) / scale)
         assert err < bound, (h, err)
         assert err / 30 < float(a.err) < 30 * err, (h, err, float(a.err))
+
+
+def test_neural_depth_substitutions_suffice():
+    """A stage's lags are solved by `neural_depth` substitutions (lags + 1 for nmF, 3 lags
+    here): two more change no digit of the step, one fewer does."""
+    model = bj.nmf(lags=3, dP=0.006)
+    q, z = start_of_step(model.body, model.controller, jnp.asarray(S_SEED))
+    zero = jnp.zeros(())
+    ph = Phase(model.controller, (zero, swing_foot_x(model.body, q)), contact(SINGLE_A),
+               (zero, zero))
+    f, neural = lane._field(model, rk.TSIT5_LAGS, ph)
+    assert neural.depth == 4
+    za = z[0]  # the stance leg's delay stages behind a rising force, not at rest
+    y0 = (q, (za._replace(F_d=tuple(s * F for s, F in zip((0.7, 0.8, 0.9), za.F_d,
+                                                            strict=True))), z[1]))
+
+    def z1(depth):
+        a = rk.attempt(rk.TSIT5_LAGS, f, neural._replace(depth=depth), 0.0, y0, f(0.0, y0),
+                       0.004, 1e-6, 1e-8)
+        return ravel_pytree(a.y1[1])[0]
+
+    exact = z1(4)
+    np.testing.assert_array_equal(z1(6), exact)
+    assert np.max(np.abs(z1(3) - exact)) > 1e-9 * np.max(np.abs(exact))

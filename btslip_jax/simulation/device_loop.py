@@ -79,16 +79,17 @@ def _lanewise(f, *args, out_axes=1):
 
 class Device(NamedTuple):
     """What one device's loop shares across its iterations (closed over, not carried): the
-    model, Config, method (`rk`), its cells S0: Float[n 5] and clocks Float[n], the
-    stability reading (rule index, window, target speed m/s, tol m/s), a prototype Lane
-    (the fields that a new walk does not set) and the packings of a Lane, a Trial and a
-    Cells entry."""
+    model, Config, method (`rk`), its cells S0: Float[n 5] and clocks Float[n], the steps per
+    walk, the stability reading (rule index, window, target speed m/s, tol m/s), a prototype
+    Lane (the fields that a new walk does not set) and the packings of a Lane, a Trial and
+    a Cells entry."""
 
     model: object
     cfg: Config
     method: rk.Method
     S0: jnp.ndarray
     clock0: jnp.ndarray
+    steps: jnp.ndarray
     reading: tuple
     proto: Lane
     lane: Packing
@@ -120,7 +121,7 @@ def _idle(dev: Device, lanes, mask):
 def _result(dev: Device, ln: Lane, it) -> Cells:
     """The Cells entry of a finished lane (at loop iteration it)."""
     return Cells(steps=ln.n, cause=ln.cause, S=ln.S, clock=ln.clock,
-                 stable=stability(dev.cfg, ln, *dev.reading), trials=ln.trials,
+                 stable=stability(dev.steps, ln, *dev.reading), trials=ln.trials,
                  accepted=ln.accepted, waits=ln.waits, finished=it)
 
 
@@ -140,7 +141,7 @@ def _finish(dev: Device, lanes, out, it):
     """Write the results of finished lanes (cause set, or all steps walked); idle them."""
     def one(v):
         ln = dev.lane.unpack(v)
-        done = (ln.cell >= 0) & ((ln.cause != Cause.none) | (ln.n >= dev.cfg.steps))
+        done = (ln.cell >= 0) & ((ln.cause != Cause.none) | (ln.n >= dev.steps))
         return dev.out.pack(_result(dev, ln, it)), done, ln.cell
 
     res, done, cell = _lanewise(one, lanes, out_axes=(1, 0, 0))
@@ -175,7 +176,7 @@ def _advance(dev: Device, v):
 def _locate(dev: Device, v, w):
     """The event of a slotted lane, in the trial step that crossed it."""
     _, _, target, tol = dev.reading
-    return dev.lane.pack(at_event(dev.model, dev.method, dev.cfg, dev.lane.unpack(v),
+    return dev.lane.pack(at_event(dev.model, dev.method, dev.steps, dev.lane.unpack(v),
                                   dev.trial.unpack(w), target, tol))
 
 
@@ -228,16 +229,21 @@ def _narrow(dev: Device, s: LoopState, width) -> LoopState:
     return LoopState(_idle(dev, tail, idx >= L), s.nxt, s.out, s.it)
 
 
-def run_device(model, cfg: Config, S0, clock0, rule, window, target, band):
-    """Walk the cells S0: Float[n 5] of one device (rows that are not finite are skipped);
-    returns the Cells of its cells."""
-    proto = _proto(model, S0[0])  # S0[0] is a cell: padding rows come last
-    method = rk.method_for(proto.y[1])
+def run_device(model, cfg: Config, S0, clock0, steps, rule, window, target, band):
+    """Walk the cells S0: Float[n 5] of one device (rows that are not finite are skipped),
+    `steps` steps each; returns the Cells of its cells."""
+    method, proto = _proto(model, S0[0])  # S0[0] is a cell: padding rows come last
     L, K, R = cfg.lanes, min(cfg.event_slots, cfg.lanes), min(cfg.refill_slots, cfg.lanes)
-    R = min(R, max(L // TAIL_SHRINK, 1))
+    L_tail = max(L // TAIL_SHRINK, 1)
+    R = min(R, L_tail)
+    # at most L_tail cells: every one starts at once, and the wide loop would hand them to
+    # the tail loop before its first iteration; compile only the tail loop
+    few = S0.shape[0] <= L_tail
+    if few:
+        L, K, R = L_tail, max(K // TAIL_SHRINK, 1), 0
     reading = (rule, window, target, band * target)
     lane = _packing(proto, _row_of(proto, "cell"))
-    dev = Device(model, cfg, method, S0, clock0, reading, proto, lane,
+    dev = Device(model, cfg, method, S0, clock0, steps, reading, proto, lane,
                  _packing(trial(model, method, proto)), None)
     zero = jnp.zeros((), int)
     example = _result(dev, proto, zero)  # a Cells entry: its packing, and the results' rows
@@ -247,8 +253,7 @@ def run_device(model, cfg: Config, S0, clock0, rule, window, target, band):
     out = jnp.zeros((dev.out.pack(example).shape[0], S0.shape[0]))
     out, lanes = _finish(dev, lanes, out, zero)
     s = LoopState(lanes, jnp.asarray(min(L, S0.shape[0])), out, zero)
-    L_tail = max(L // TAIL_SHRINK, 1)
-    if L_tail < L:  # the last walks in a loop of fewer lanes, whose iterations cost less
+    if not few and L_tail < L:  # the last walks in a loop of fewer lanes, which cost less
         s = jax.lax.while_loop(lambda s: cond(dev, s, L_tail), lambda s: body(dev, s, K, R), s)
         s = _narrow(dev, s, L_tail)
         K, R = max(K // TAIL_SHRINK, 1), 0  # the queue is empty
@@ -263,14 +268,16 @@ def _row_of(proto: Lane, field):
 
 
 def _proto(model, S):
-    """A lane with every field of the right type (values overwritten by `fresh`)."""
+    """(the method of the model's states, `rk.method_for`; a lane with every field of the
+    right type, values overwritten by `fresh`)."""
     U = step_gains(model, S)
     q, z = start_of_step(model.body, model.controller.with_gains(U), S)
+    method = rk.method_for(z)
     zero = jnp.zeros_like(q.y)
     i0 = jnp.zeros((), int)
-    f = jax.tree.map(jnp.zeros_like, (q, z))
-    return Lane(y=(q, z), f=f, t=zero, h=jnp.full_like(zero, 1e-3), phase=i0, t_phase=zero,
-                foot=(zero, zero), td=(zero, zero), U=U, g=zero, m=zero, n=i0, tries=i0,
-                cause=i0, cell=i0, S=S, clock=zero,
-                tr=verdict.Trackers(zero, i0, jnp.asarray(True)), trials=i0, accepted=i0,
-                waits=i0)
+    f = jax.tree.map(jnp.zeros_like, (q, None if method.lags is not None else z))
+    return method, Lane(
+        y=(q, z), f=f, t=zero, h=jnp.full_like(zero, 1e-3), phase=i0, t_phase=zero,
+        foot=(zero, zero), td=(zero, zero), U=U, g=zero, m=zero, n=i0, tries=i0, cause=i0,
+        cell=i0, S=S, clock=zero, tr=verdict.Trackers(zero, i0, jnp.asarray(True)),
+        trials=i0, accepted=i0, waits=i0)

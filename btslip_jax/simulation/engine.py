@@ -35,7 +35,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from btslip_jax.constants import RULES, check_rule
-from btslip_jax.simulation.device_loop import Cells, run_device
+from btslip_jax.simulation.device_loop import TAIL_SHRINK, Cells, run_device
 from btslip_jax.simulation.lane import Config
 from btslip_jax.simulation.step import default_clock
 
@@ -43,11 +43,13 @@ __all__ = ["Cells", "Params", "batch_fn", "make_params", "walk_cells"]
 
 
 class Params(eqx.Module):
-    """What a batch of walks shares: the model (every parameter a traced array), the stability
-    reading (rule: index into RULES; window: steps; target speed and band, m/s), and the
-    static Config. Only the Config and the model's kind decide the compilation."""
+    """What a batch of walks shares: the model (every parameter a traced array), the steps
+    per walk, the stability reading (rule: index into RULES; window: steps; target speed and
+    band, m/s), and the static Config. Only the Config and the model's kind decide the
+    compilation."""
 
     model: eqx.Module
+    steps: jnp.ndarray
     rule: jnp.ndarray
     window: jnp.ndarray
     target: jnp.ndarray
@@ -72,9 +74,9 @@ def make_params(model, *, steps=50, rule="settled", target_speed=None, band=0.05
         if int(v) != v or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     target = model.speed if target_speed is None else float(target_speed)
-    cfg = Config(steps=int(steps), lanes=int(lanes), event_slots=int(event_slots),
-                 refill_slots=int(refill_slots))
-    return Params(as_arrays(model), jnp.asarray(RULES.index(rule)), jnp.asarray(int(window)),
+    cfg = Config(lanes=int(lanes), event_slots=int(event_slots), refill_slots=int(refill_slots))
+    return Params(as_arrays(model), jnp.asarray(int(steps)), jnp.asarray(RULES.index(rule)),
+                  jnp.asarray(int(window)),
                   jnp.asarray(target, float), jnp.asarray(band, float), cfg)
 
 
@@ -88,7 +90,7 @@ def batch_fn(params: Params, batch):
     B = S0.shape[0]
     deal = np.concatenate([np.arange(i, B, d) for i in range(d)])  # device i: i, i + d, ...
     back = np.argsort(deal)
-    shared = (params.rule, params.window, params.target, params.band)
+    shared = (params.steps, params.rule, params.window, params.target, params.band)
     if d == 1:
         return run_device(params.model, params.cfg, S0, clock0, *shared)
     mesh = Mesh(np.asarray(devices), ("cells",))
@@ -130,9 +132,17 @@ from one queue per device: a bigger chunk loses less at its end, where the last 
 finish while lanes idle."""
 
 
+SMALL = LANES // TAIL_SHRINK
+"""Cells per call for a sweep of at most that many: a device then compiles only the narrow
+tail loop (`device_loop.run_device`), about half the first compilation."""
+
+
 def chunk_for(n):
-    """Cells per call for a sweep of n cells: a power of two from 256 up to CHUNK, so that a
-    few compiled shapes serve every sweep (the rows beyond n are padding, never walked)."""
+    """Cells per call for a sweep of n cells: SMALL, or a power of two from 256 up to CHUNK,
+    so that a few compiled shapes serve every sweep (the rows beyond n are padding, never
+    walked)."""
+    if n <= SMALL:
+        return SMALL
     return min(CHUNK, 1 << max(8, int(n - 1).bit_length()))
 
 
@@ -158,10 +168,10 @@ def walk_cells(model, S0, clock=None, *, chunk_size=None, checkpoint=None, progr
         np.asarray(clock, float)
     params = make_params(model, **options)
     chunk = chunk_for(n) if chunk_size is None else int(chunk_size)
-    meta = {**(meta or {}), "engine": params.cfg._asdict(),
+    meta = {**(meta or {}), "steps": int(params.steps), "engine": params.cfg._asdict(),
             "reading": {k: v for k, v in options.items() if k in ("rule", "band", "window")},
             "target_speed": float(params.target), "cells": n}
     out, info = sweep(batch_fn, (S0, clock), params=params, pad_value=np.nan, chunk_size=chunk,
                       checkpoint=checkpoint, meta=meta, progress=progress,
-                      label=f"{model.name}, {n} walks of {params.cfg.steps} steps")
+                      label=f"{model.name}, {n} walks of {int(params.steps)} steps")
     return Cells(*out), info

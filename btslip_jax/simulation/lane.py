@@ -38,12 +38,10 @@ NODES = chebyshev_points(9)
 
 
 class Config(NamedTuple):
-    """Static settings of one engine compilation.
+    """Static settings of one engine compilation: lanes: walks side by side per device;
+    event_slots, refill_slots: lanes per iteration that may locate an event or start a new
+    walk. (The steps per walk are traced: one compilation serves every step count.)"""
 
-    steps: steps per walk; lanes: walks side by side per device; event_slots, refill_slots:
-    lanes per iteration that may locate an event or start a new walk."""
-
-    steps: int
     lanes: int = 256
     event_slots: int = 32
     refill_slots: int = 16
@@ -53,8 +51,9 @@ class Lane(NamedTuple):
     """The state of one lane (all fields scalars or small tuples of scalars).
 
     y = (q, z) at time t (s since the section that began this step); f: f_E(t, y) (kept for
-    FSAL methods); h: next step size (s); phase 0/1/2 and its start time t_phase; foot, td:
-    feet x (m) and touchdown times (s) of legs a, b; U: gains of this step; g, m: the phase's
+    FSAL methods; dq alone, (dq, None), with `rk.Lags`); h: next step size (s); phase 0/1/2
+    and its start time t_phase; foot, td: feet x (m) and touchdown times (s) of legs a, b;
+    U: gains of this step; g, m: the phase's
     ending condition and the failure margin at (t, y); n: steps walked; tries: solver steps
     in this phase; cause: `Cause` code; cell: the start state's index (-1: idle); S: last
     section state; clock: the stance leg's clock at S (s; `AbstractController`); tr: the
@@ -87,13 +86,15 @@ def _phase_args(model, ln: Lane) -> Phase:
     return Phase(model.controller.with_gains(ln.U), ln.foot, contact(ln.phase), ln.td)
 
 
-def _field(model, ph: Phase):
-    """(f, neural) of `rk.attempt`: the vector field, and the neural dynamics of the legs at
-    a stage's body state (`rk.Neural`)."""
+def _field(model, method, ph: Phase):
+    """(f, neural) of `rk.attempt`: the vector field (dq alone, (dq, None), for a method with
+    `rk.Lags`: its stages take the lags' derivatives from their forcing, and no stage reads
+    dz), and the neural dynamics of the legs at a stage's body state (`rk.Neural`)."""
     ctrl = ph.controller
 
     def f(t, y):
-        return vector_field(model.body, y, t, ph)[0]
+        dq, dz = vector_field(model.body, y, t, ph)[0]
+        return (dq, None) if method.lags is not None else (dq, dz)
 
     def forcing(t, q, z):
         """(g, dg/dt) of both legs: dg/dt along F_s's rate and dz/dt."""
@@ -106,13 +107,13 @@ def _field(model, ph: Phase):
         return tuple(o[0] for o in out), tuple(o[1] for o in out)
 
     rates = ctrl.neural_rates()
-    return f, rk.Neural((rates, rates), forcing, len(jax.tree.leaves(rates)))
+    return f, rk.Neural((rates, rates), forcing, ctrl.neural_depth())
 
 
 def _conditions(model, method, ln: Lane) -> Lane:
     """f (FSAL methods), g and m of a lane at its (t, y, phase)."""
     ph = _phase_args(model, ln)
-    f = _field(model, ph)[0](ln.t, ln.y) if method.fsal else ln.f
+    f = _field(model, method, ph)[0](ln.t, ln.y) if method.fsal else ln.f
     m, _ = failure_margin(model.body, ln.y[0], ph, ln.phase)
     return ln._replace(f=f, g=primary(ln.phase, model.body, ln.y, ln.t, ph), m=m)
 
@@ -163,7 +164,7 @@ class Trial(NamedTuple):
 def trial(model, method, ln: Lane) -> Trial:
     """One trial step of the lane, its acceptance and what it crossed."""
     ph = _phase_args(model, ln)
-    f, neural = _field(model, ph)
+    f, neural = _field(model, method, ph)
     h = jnp.minimum(ln.h, ln.t_phase + model.max_phase_time - ln.t)
     f0 = ln.f if method.fsal else f(ln.t, ln.y)
     att = rk.attempt(method, f, neural, ln.t, ln.y, f0, h, model.rtol, model.atol)
@@ -176,20 +177,21 @@ def trial(model, method, ln: Lane) -> Trial:
     return Trial(att, h, accepted, factor, g1, m1, fired, failed)
 
 
-def stability(cfg: Config, ln: Lane, rule, window, target, tol):
-    """The verdict of rule (an index into RULES) for a lane that has finished
-    (`verdict.verdict`, the rule of every path)."""
-    return verdict.verdict(rule, ln.tr, ln.n >= cfg.steps, window, cfg.steps, target, tol)
+def stability(steps, ln: Lane, rule, window, target, tol):
+    """The verdict of rule (an index into RULES) for a lane that has finished, of a walk of
+    `steps` steps (`verdict.verdict`, the rule of every path)."""
+    return verdict.verdict(rule, ln.tr, ln.n >= steps, window, steps, target, tol)
 
 
-def at_event(model, method, cfg: Config, ln: Lane, tr: Trial, target, tol) -> Lane:
-    """Locate the event of an event lane in its step and apply the phase's reset there."""
+def at_event(model, method, steps, ln: Lane, tr: Trial, target, tol) -> Lane:
+    """Locate the event of an event lane in its step and apply the phase's reset there (a
+    walk of `steps` steps)."""
     body = model.body
     ph = _phase_args(model, ln)
     att, h, p = tr.att, tr.h, ln.phase
     by_fail = ~tr.fired  # only the failure margin crossed: locate that
 
-    rates = _field(model, ph)[1].rates
+    rates = _field(model, method, ph)[1].rates
 
     def cond(theta):
         y = rk.dense(method, ln.y, att.k, h, theta, rates)
@@ -215,7 +217,7 @@ def at_event(model, method, cfg: Config, ln: Lane, tr: Trial, target, tol) -> La
     clock = ph.controller.next_clock(ln.clock, t, t - ln.td[1])
     walked = at._replace(n=ln.n + 1, S=S, clock=clock, tr=verdict.track(ln.tr, S[0], target, tol))
     section = _begin_step(model, walked, S, clock)
-    section = section._replace(cause=jnp.where(walked.n < cfg.steps, section.cause, Cause.none))
+    section = section._replace(cause=jnp.where(walked.n < steps, section.cause, Cause.none))
 
     new = trees.where(p == SINGLE_A, down, trees.where(p == DOUBLE, takeoff, section))
     new = _conditions(model, method, new)

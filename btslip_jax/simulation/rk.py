@@ -168,7 +168,8 @@ class Attempt(NamedTuple):
 
 def attempt(method: Method, f, neural: Neural | None, t, y0, f0, h, rtol, atol) -> Attempt:
     """Trial step of size h from (t, y0 = (q, z)) with f0 = f(t, y0); f(t, (q, z)) ->
-    (dq, dz); neural: the lags' rates and forcing (methods with `Lags` only)."""
+    (dq, dz) (with `Lags` only dq is read: (dq, None) will do); neural: the lags' rates and
+    forcing (methods with `Lags` only)."""
     m = method
     if m.lags is not None:
         return _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol)

@@ -56,6 +56,13 @@ class AbstractController(eqx.Module):
         through the components before it (in leaf order) only: the batched engine's
         exponential step integrates each component as a lag of its forcing."""
 
+    def neural_depth(self):
+        """The longest chain of neural components whose forcings depend on each other (in
+        leaf order; 1: each forcing depends on the leg alone): the batched engine solves a
+        stage's lags by that many substitutions. By default every component of a leg, which
+        is always enough."""
+        return len(jax.tree.leaves(self.neural_rates()))
+
     def neural_rhs(self, lg: Leg, z, contact):
         """dz/dt = g - lam z of one leg."""
         return jax.tree.map(lambda g, lam, zi: g - lam * zi,

@@ -110,6 +110,11 @@ class NMF(AbstractUnclocked):
         rate, inv_T = self.lags / self.dP, 1.0 / self.T  # one object per distinct rate
         return NMFState(F_d=(rate,) * self.lags, A_RF=inv_T, A_HAM=inv_T)
 
+    def neural_depth(self):
+        """lags + 1: the delay's stages in a chain from the leg force, then the activations
+        (each from the last stage)."""
+        return self.lags + 1
+
     def neural_forcing(self, lg: Leg, z, contact):
         """g of dz/dt = g - lam z: (dP / lags) dF_1/dt = F_s - F_1 (swing leg: F_s = 0), each
         stage lags the one before, and T dA/dt = Sat(STIM0 + G F_lags) - A."""
