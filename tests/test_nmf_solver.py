@@ -152,3 +152,30 @@ def test_neural_depth_substitutions_suffice():
     exact = z1(4)
     np.testing.assert_array_equal(z1(6), exact)
     assert np.max(np.abs(z1(3) - exact)) > 1e-9 * np.max(np.abs(exact))
+
+
+def test_swing_leg_lags_do_not_limit_the_step():
+    """A swing leg's lags drive no torque and the next section resets them, so their error
+    does not count (`rk.Neural.live`): with leg b (the swing leg of single support) decaying
+    from 300 N of delayed force, the step's error equals that of the same step with leg b at
+    rest, where its lags are exact; counted, the transient's error would reject the step. The
+    step itself is unchanged."""
+    model = bj.nmf()
+    q, z = start_of_step(model.body, model.controller, jnp.asarray(S_SEED))
+    zero = jnp.zeros(())
+    ph = Phase(model.controller, (zero, swing_foot_x(model.body, q)), contact(SINGLE_A),
+               (zero, zero))
+    f, neural = lane._field(model, rk.TSIT5_LAGS, ph)
+    ctrl = model.controller
+    F = jnp.asarray(300.0)
+    swinging = (q, (z[0], z[1]._replace(F_d=(F,), A_RF=ctrl.RF.stimulation(F),
+                                        A_HAM=ctrl.HAM.stimulation(F))))
+
+    def step(y, nrl):
+        return rk.attempt(rk.TSIT5_LAGS, f, nrl, 0.0, y, f(0.0, y), 0.001, 1e-6, 1e-8)
+
+    live, counted, rest = (step(swinging, neural), step(swinging, neural._replace(live=None)),
+                           step((q, z), neural._replace(live=None)))
+    np.testing.assert_allclose(float(live.err), float(rest.err), rtol=1e-12)
+    assert float(live.err) < 1.0 < float(counted.err), (float(live.err), float(counted.err))
+    np.testing.assert_array_equal(ravel_pytree(live.y1)[0], ravel_pytree(counted.y1)[0])

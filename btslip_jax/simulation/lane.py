@@ -107,7 +107,9 @@ def _field(model, method, ph: Phase):
         return tuple(o[0] for o in out), tuple(o[1] for o in out)
 
     rates = ctrl.neural_rates()
-    return f, rk.Neural((rates, rates), forcing, ctrl.neural_depth())
+    # a swing leg's lags drive nothing (no torque) and the next section resets them
+    live = tuple(jax.tree.map(lambda _, c=c: c, rates) for c in ph.contact)
+    return f, rk.Neural((rates, rates), forcing, ctrl.neural_depth(), live)
 
 
 def _conditions(model, method, ln: Lane) -> Lane:

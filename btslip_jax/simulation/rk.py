@@ -149,11 +149,15 @@ class Neural(NamedTuple):
     """What the exponential stages ask of the neural dynamics z' = g - lam z of both legs:
     rates, lam (a pytree like z, 1/s; a leaf object shared by components of one rate lets
     their weights be computed once), and forcing(t, Q, Z) -> (g, dg/dt along the flow)
-    (pytrees like z), whose components depend on each other down chains of at most depth."""
+    (pytrees like z), whose components depend on each other down chains of at most depth;
+    live: a pytree like z of 1 (the component's error counts) or 0 (it is read by nothing
+    that follows, such as a swing leg's lags, which the next section resets: its error does
+    not limit the step), or None (every component counts)."""
 
     rates: object
     forcing: object
     depth: int = 1
+    live: object = None
 
 
 class Attempt(NamedTuple):
@@ -273,9 +277,11 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
     z_mid, P_mid = _lag_dense(m, hermite, _pick(W, lambda w: w.mid), z0, h, 0.5)
     q_mid = _weighted(q0, h, m.dense(0.5), [k[0] for k in ks])
     g_mid = neural.forcing(t + h / 2, q_mid, z_mid)[0]
-    err = (_combine(jax.tree.map(jnp.zeros_like, q0), h, m.b_err, [k[0] for k in ks]),
-           jax.tree.map(lambda g, P, e: 16 * h * (g - P) * e, g_mid, P_mid,
-                        _pick(W, lambda w: w.correction)))
+    err_z = jax.tree.map(lambda g, P, e: 16 * h * (g - P) * e, g_mid, P_mid,
+                         _pick(W, lambda w: w.correction))
+    if neural.live is not None:
+        err_z = jax.tree.map(lambda e, w: w * e, err_z, neural.live)
+    err = (_combine(jax.tree.map(jnp.zeros_like, q0), h, m.b_err, [k[0] for k in ks]), err_z)
     y1 = (q1, Z)
     return Attempt(y1, error_norm(err, y0, y1, rtol, atol), (ks, hermite), ks[-1])
 
