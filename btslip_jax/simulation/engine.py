@@ -76,8 +76,8 @@ def make_params(model, *, steps=50, rule="settled", target_speed=None, band=0.05
     target = model.speed if target_speed is None else float(target_speed)
     cfg = Config(lanes=int(lanes), event_slots=int(event_slots), refill_slots=int(refill_slots))
     return Params(as_arrays(model), jnp.asarray(int(steps)), jnp.asarray(RULES.index(rule)),
-                  jnp.asarray(int(window)),
-                  jnp.asarray(target, float), jnp.asarray(band, float), cfg)
+                  jnp.asarray(int(window)), jnp.asarray(target, float), jnp.asarray(band, float),
+                  cfg)
 
 
 def batch_fn(params: Params, batch):

@@ -53,11 +53,11 @@ class Lane(NamedTuple):
     y = (q, z) at time t (s since the section that began this step); f: f_E(t, y) (kept for
     FSAL methods; dq alone, (dq, None), with `rk.Lags`); h: next step size (s); phase 0/1/2
     and its start time t_phase; foot, td: feet x (m) and touchdown times (s) of legs a, b;
-    U: gains of this step; g, m: the phase's
-    ending condition and the failure margin at (t, y); n: steps walked; tries: solver steps
-    in this phase; cause: `Cause` code; cell: the start state's index (-1: idle); S: last
-    section state; clock: the stance leg's clock at S (s; `AbstractController`); tr: the
-    stability rule's trackers (`verdict`); trials, accepted, waits: where the work went."""
+    U: gains of this step; g, m: the phase's ending condition and the failure margin at
+    (t, y); n: steps walked; tries: solver steps in this phase; cause: `Cause` code; cell:
+    the start state's index (-1: idle); S: last section state; clock: the stance leg's clock
+    at S (s; `AbstractController`); tr: the stability rule's trackers (`verdict`); trials,
+    accepted, waits: where the work went."""
 
     y: tuple
     f: tuple
