@@ -12,7 +12,7 @@ from scipy.integrate import quad, solve_ivp
 import btslip_jax as bj
 from btslip_jax.simulation import lane, rk
 from btslip_jax.simulation.dynamics import Phase, start_of_step, swing_foot_x, vector_field
-from btslip_jax.simulation.phases import SINGLE_A, contact
+from btslip_jax.simulation.phases import SINGLE_A, SINGLE_B, contact
 
 S_SEED = np.array([1.0237, 1.0901, 0.0010, 1.5716, 0.0303])  # near the nmF gait
 
@@ -155,27 +155,34 @@ def test_neural_depth_substitutions_suffice():
 
 
 def test_swing_leg_lags_do_not_limit_the_step():
-    """A swing leg's lags drive no torque and the next section resets them, so their error
-    does not count (`rk.Neural.live`): with leg b (the swing leg of single support) decaying
-    from 300 N of delayed force, the step's error equals that of the same step with leg b at
-    rest, where its lags are exact; counted, the transient's error would reject the step. The
-    step itself is unchanged."""
+    """The lags of a leg that has taken off drive no torque and the next section resets them,
+    so their error does not count (`rk.Neural.live`): after take-off (phase 2, leg a in
+    swing) with leg a decaying from 300 N of delayed force, the step's error equals that of
+    the same step with leg a at rest, where its lags are exact; counted, the transient's
+    error would reject the step. The step itself is unchanged. Before touchdown (phase 0)
+    the swing leg b's lags are what its stance starts from: their error counts."""
     model = bj.nmf()
-    q, z = start_of_step(model.body, model.controller, jnp.asarray(S_SEED))
-    zero = jnp.zeros(())
-    ph = Phase(model.controller, (zero, swing_foot_x(model.body, q)), contact(SINGLE_A),
-               (zero, zero))
-    f, neural = lane._field(model, rk.TSIT5_LAGS, ph)
     ctrl = model.controller
+    q, (stance, swing) = start_of_step(model.body, ctrl, jnp.asarray(S_SEED))
+    zero = jnp.zeros(())
     F = jnp.asarray(300.0)
-    swinging = (q, (z[0], z[1]._replace(F_d=(F,), A_RF=ctrl.RF.stimulation(F),
-                                        A_HAM=ctrl.HAM.stimulation(F))))
+    decaying = swing._replace(F_d=(F,), A_RF=ctrl.RF.stimulation(F),
+                              A_HAM=ctrl.HAM.stimulation(F))
 
-    def step(y, nrl):
-        return rk.attempt(rk.TSIT5_LAGS, f, nrl, 0.0, y, f(0.0, y), 0.001, 1e-6, 1e-8)
+    def step(phase, y, live=True):
+        foot = (zero, swing_foot_x(model.body, q))
+        ph = Phase(ctrl, foot[::-1] if phase == SINGLE_B else foot, contact(phase),
+                   (zero, zero))
+        f, neural = lane._field(model, rk.TSIT5_LAGS, ph)
+        return rk.attempt(rk.TSIT5_LAGS, f, neural if live else neural._replace(live=None),
+                          0.0, y, f(0.0, y), 0.001, 1e-6, 1e-8)
 
-    live, counted, rest = (step(swinging, neural), step(swinging, neural._replace(live=None)),
-                           step((q, z), neural._replace(live=None)))
+    after = (q, (decaying, stance))
+    live, counted = step(SINGLE_B, after), step(SINGLE_B, after, live=False)
+    rest = step(SINGLE_B, (q, (swing, stance)), live=False)
     np.testing.assert_allclose(float(live.err), float(rest.err), rtol=1e-12)
     assert float(live.err) < 1.0 < float(counted.err), (float(live.err), float(counted.err))
     np.testing.assert_array_equal(ravel_pytree(live.y1)[0], ravel_pytree(counted.y1)[0])
+    before = (q, (stance, decaying))
+    assert float(step(SINGLE_A, before).err) == float(step(SINGLE_A, before, live=False).err)
+    assert float(step(SINGLE_A, before).err) > 1.0

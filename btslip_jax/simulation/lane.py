@@ -107,8 +107,9 @@ def _field(model, method, ph: Phase):
         return tuple(o[0] for o in out), tuple(o[1] for o in out)
 
     rates = ctrl.neural_rates()
-    # a swing leg's lags drive nothing (no torque) and the next section resets them
-    live = tuple(jax.tree.map(lambda _, c=c: c, rates) for c in ph.contact)
+    # leg a's lags after its take-off drive nothing (no torque) and the next section resets
+    # them; leg b's, in swing before its touchdown, are what its stance starts from
+    live = (jax.tree.map(lambda _: ph.contact[0], rates), jax.tree.map(lambda _: 1.0, rates))
     return f, rk.Neural((rates, rates), forcing, ctrl.neural_depth(), live)
 
 

@@ -110,8 +110,8 @@ class Lags(NamedTuple):
     and at the stage itself (its stage state Q_i, Z_i). So a stiff lag costs nothing
     (x -> inf: Z_i -> g_i / lam, the quasi-steady value at the stage's own state), and Z_i
     depends on no other stage: the mechanics' stages stay Tsit5's, whose stage order (1)
-    does not enter the lags. The stage's own data depend on Z_i only down the chain, so as
-    many substitutions as a leg has components solve for it exactly.
+    does not enter the lags. The stage's own data depend on Z_i only down the chain, so
+    `Neural.depth` substitutions (`AbstractController.neural_depth`) solve for it exactly.
 
     vinv: per stage, the inverse confluent Vandermonde matrix, a = vinv @ (g(0), h g'(0),
     g(c_i), h g'(c_i))."""
@@ -151,8 +151,8 @@ class Neural(NamedTuple):
     their weights be computed once), and forcing(t, Q, Z) -> (g, dg/dt along the flow)
     (pytrees like z), whose components depend on each other down chains of at most depth;
     live: a pytree like z of 1 (the component's error counts) or 0 (it is read by nothing
-    that follows, such as a swing leg's lags, which the next section resets: its error does
-    not limit the step), or None (every component counts)."""
+    that follows, such as the lags of a leg that has taken off, which the next section
+    resets: its error does not limit the step), or None (every component counts)."""
 
     rates: object
     forcing: object
