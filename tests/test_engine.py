@@ -15,7 +15,7 @@ import btslip_jax as bj
 from btslip_jax.analysis.basin import GRIDS, paper_grid
 from btslip_jax.analysis.perturb import rotate_trunk
 from btslip_jax.constants import CAUSES
-from btslip_jax.simulation.engine import walk_cells
+from btslip_jax.simulation.engine import chunk_for, walk_cells
 from btslip_jax.simulation.walk import RULES, is_stable, walk_jit
 
 S_FMCH = np.array([1.0, 1.0905786, 0.0, np.pi / 2, 0.0183976])  # find_gait(fmch()).S
@@ -113,17 +113,36 @@ def test_rules_equal_walk(coarse_cells, coarse_margin):
 
 def test_no_solver_failures_paper_grid_and_random_starts():
     """Every failure has a physical cause, none 'solver' or 'timeout': the paper grid at
-    rtol 1e-6 and 1e-8, and 3000 starts perturbed in all five components."""
+    rtol 1e-6 and 1e-8, and 3000 starts perturbed in all five components. (In chunks of the
+    coarse grid's size: the tolerances are traced, so one compilation serves the module.)"""
+    chunk = chunk_for(len(grid_starts(MODEL, S_FMCH, GRIDS["coarse"]())))
     for rtol in (1e-6, 1e-8):
         model = bj.fmch(rtol=rtol, atol=rtol / 100)
-        cells = walk_cells(model, grid_starts(model, S_FMCH, paper_grid()), target_speed=1.0)[0]
+        cells = walk_cells(model, grid_starts(model, S_FMCH, paper_grid()), target_speed=1.0,
+                           chunk_size=chunk)[0]
         failed = cells.cause != 0
         assert set(cells.cause[failed].tolist()) <= PHYSICAL, np.bincount(cells.cause)
         assert np.all(cells.steps[failed] < 50)
-    cells = walk_cells(MODEL, random_starts(3000, seed=1), target_speed=1.0)[0]
+    cells = walk_cells(MODEL, random_starts(3000, seed=1), target_speed=1.0, chunk_size=chunk)[0]
     failed = cells.cause != 0
     assert failed.sum() > 100 and (~failed).sum() > 100
     assert set(cells.cause[failed].tolist()) <= PHYSICAL, np.bincount(cells.cause)
+
+
+def test_solver_settings_are_read():
+    """The engine reads the model's solver settings as traced values (`lane.Solver`): a
+    tighter rtol takes more trial steps, a phase time limit shorter than any phase ends every
+    walk by 'timeout', and a budget of 2 solver steps per phase by 'solver' (starts near the
+    gait, which walk all their steps)."""
+    S0 = random_starts(8, seed=4, spread=(0.01, 0.002, 0.01, 0.03, 0.1))
+    base = walk_cells(MODEL, S0, target_speed=1.0)[0]
+    assert np.all(base.steps == 50)
+    tight = walk_cells(bj.replace(MODEL, rtol=1e-9, atol=1e-11), S0, target_speed=1.0)[0]
+    assert tight.trials.sum() > 2 * base.trials.sum(), (tight.trials, base.trials)
+    for change, cause in (({"max_phase_time": 0.01}, "timeout"), ({"max_steps": 2}, "solver")):
+        cells = walk_cells(bj.replace(MODEL, **change), S0, target_speed=1.0)[0]
+        assert np.all(cells.cause == CAUSES.index(cause)), (change, cells.cause)
+        assert np.all(cells.steps == 0)
 
 
 def test_bad_input():
@@ -141,7 +160,7 @@ SCRIPT = """
 import json, sys, numpy as np
 import btslip_jax as bj
 bj.use_all_cores(int(sys.argv[2]))
-from btslip_jax.simulation.engine import walk_cells
+from btslip_jax.simulation.engine import chunk_for, walk_cells
 S0 = np.array(json.loads(sys.argv[1]))
 c = walk_cells(bj.fmch(rtol=1e-6, atol=1e-8), S0, target_speed=1.0, lanes=16)[0]
 import jax

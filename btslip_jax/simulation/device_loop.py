@@ -18,6 +18,7 @@ from btslip_jax.simulation.dynamics import start_of_step
 from btslip_jax.simulation.lane import (
     Config,
     Lane,
+    Solver,
     at_event,
     stability,
     start_walk,
@@ -79,13 +80,14 @@ def _lanewise(f, *args, out_axes=1):
 
 class Device(NamedTuple):
     """What one device's loop shares across its iterations (closed over, not carried): the
-    model, Config, method (`rk`), its cells S0: Float[n 5] and clocks Float[n], the steps per
-    walk, the stability reading (rule index, window, target speed m/s, tol m/s), a prototype
-    Lane (the fields that a new walk does not set) and the packings of a Lane, a Trial and
-    a Cells entry."""
+    model, Config, solver settings (`Solver`, traced), method (`rk`), its cells S0:
+    Float[n 5] and clocks Float[n], the steps per walk, the stability reading (rule index,
+    window, target speed m/s, tol m/s), a prototype Lane (the fields that a new walk does
+    not set) and the packings of a Lane, a Trial and a Cells entry."""
 
     model: object
     cfg: Config
+    solver: Solver
     method: rk.Method
     S0: jnp.ndarray
     clock0: jnp.ndarray
@@ -152,15 +154,15 @@ def _finish(dev: Device, lanes, out, it):
 def _advance(dev: Device, v):
     """One trial step of a packed lane: accepted, rejected, or an event to locate. Returns
     the lane, whether it has an event and its packed Trial."""
-    model, method = dev.model, dev.method
+    model, method, solver = dev.model, dev.method, dev.solver
     ln = dev.lane.unpack(v)
-    tr = trial(model, method, ln)
+    tr = trial(model, method, solver, ln)
     active = ln.cell >= 0
-    bad = ~jnp.isfinite(tr.att.err) | (ln.tries >= model.max_steps)
+    bad = ~jnp.isfinite(tr.att.err) | (ln.tries >= solver.max_steps)
     event = active & (tr.fired | tr.failed) & ~bad
     acc = tr.accepted & ~event & active
     t1 = ln.t + tr.h
-    timeout = acc & (t1 >= (ln.t_phase + model.max_phase_time) * (1 - 1e-12))
+    timeout = acc & (t1 >= (ln.t_phase + solver.max_phase_time) * (1 - 1e-12))
     new = ln._replace(
         y=trees.where(acc, tr.att.y1, ln.y),
         f=trees.where(acc, tr.att.f1, ln.f) if method.fsal else ln.f,
@@ -229,9 +231,11 @@ def _narrow(dev: Device, s: LoopState, width) -> LoopState:
     return LoopState(_idle(dev, tail, idx >= L), s.nxt, s.out, s.it)
 
 
-def run_device(model, cfg: Config, S0, clock0, steps, rule, window, target, band):
+def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, window, target,
+               band):
     """Walk the cells S0: Float[n 5] of one device (rows that are not finite are skipped),
-    `steps` steps each; returns the Cells of its cells."""
+    `steps` steps each, with the solver settings `solver` (the model's own are not read);
+    returns the Cells of its cells."""
     method, proto = _proto(model, S0[0])  # S0[0] is a cell: padding rows come last
     L, K, R = cfg.lanes, min(cfg.event_slots, cfg.lanes), min(cfg.refill_slots, cfg.lanes)
     L_tail = max(L // TAIL_SHRINK, 1)
@@ -243,8 +247,8 @@ def run_device(model, cfg: Config, S0, clock0, steps, rule, window, target, band
         L, K, R = L_tail, max(K // TAIL_SHRINK, 1), 0
     reading = (rule, window, target, band * target)
     lane = _packing(proto, _row_of(proto, "cell"))
-    dev = Device(model, cfg, method, S0, clock0, steps, reading, proto, lane,
-                 _packing(trial(model, method, proto)), None)
+    dev = Device(model, cfg, solver, method, S0, clock0, steps, reading, proto, lane,
+                 _packing(trial(model, method, solver, proto)), None)
     zero = jnp.zeros((), int)
     example = _result(dev, proto, zero)  # a Cells entry: its packing, and the results' rows
     dev = dev._replace(out=_packing(example))

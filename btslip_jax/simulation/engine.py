@@ -28,6 +28,8 @@ Every lane's result depends on its own start state only (not on the batch, the l
 the device count): identical verdicts, steps and causes on any number of devices.
 """
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -35,20 +37,24 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from btslip_jax.constants import RULES, check_rule
+from btslip_jax.mechanics.model import Model
 from btslip_jax.simulation.device_loop import TAIL_SHRINK, Cells, run_device
-from btslip_jax.simulation.lane import Config
+from btslip_jax.simulation.lane import Config, Solver
 from btslip_jax.simulation.step import default_clock
 
 __all__ = ["Cells", "Params", "batch_fn", "make_params", "walk_cells"]
 
 
 class Params(eqx.Module):
-    """What a batch of walks shares: the model (every parameter a traced array), the steps
-    per walk, the stability reading (rule: index into RULES; window: steps; target speed and
-    band, m/s), and the static Config. Only the Config and the model's kind decide the
-    compilation."""
+    """What a batch of walks shares: the model (every parameter a traced array; its static
+    solver settings at `Model`'s defaults, unread), the solver settings as traced scalars
+    (`lane.Solver`), the steps per walk, the stability reading (rule: index into RULES;
+    window: steps; target speed and band, m/s), and the static Config. Only the Config and
+    the model's kind decide the compilation: not its tolerances, phase time limit or step
+    budget."""
 
     model: eqx.Module
+    solver: Solver
     steps: jnp.ndarray
     rule: jnp.ndarray
     window: jnp.ndarray
@@ -75,9 +81,9 @@ def make_params(model, *, steps=50, rule="settled", target_speed=None, band=0.05
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     target = model.speed if target_speed is None else float(target_speed)
     cfg = Config(lanes=int(lanes), event_slots=int(event_slots), refill_slots=int(refill_slots))
-    return Params(as_arrays(model), jnp.asarray(int(steps)), jnp.asarray(RULES.index(rule)),
-                  jnp.asarray(int(window)), jnp.asarray(target, float), jnp.asarray(band, float),
-                  cfg)
+    return Params(as_arrays(_without_solver(model)), Solver.of(model), jnp.asarray(int(steps)),
+                  jnp.asarray(RULES.index(rule)), jnp.asarray(int(window)),
+                  jnp.asarray(target, float), jnp.asarray(band, float), cfg)
 
 
 def batch_fn(params: Params, batch):
@@ -92,18 +98,25 @@ def batch_fn(params: Params, batch):
     back = np.argsort(deal)
     shared = (params.steps, params.rule, params.window, params.target, params.band)
     if d == 1:
-        return run_device(params.model, params.cfg, S0, clock0, *shared)
+        return run_device(params.model, params.cfg, params.solver, S0, clock0, *shared)
     mesh = Mesh(np.asarray(devices), ("cells",))
     spec = PartitionSpec("cells")
     dyn, static = eqx.partition(params.model, eqx.is_array)
 
-    def local(dyn, S0, clock0, *shared):
-        return run_device(eqx.combine(dyn, static), params.cfg, S0, clock0, *shared)
+    def local(dyn, solver, S0, clock0, *shared):
+        return run_device(eqx.combine(dyn, static), params.cfg, solver, S0, clock0, *shared)
 
-    cells = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(), spec, spec) +
+    cells = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(),) * 2 + (spec, spec) +
                           (PartitionSpec(),) * len(shared), out_specs=spec,
-                          check_vma=False)(dyn, S0[deal], clock0[deal], *shared)
+                          check_vma=False)(dyn, params.solver, S0[deal], clock0[deal], *shared)
     return jax.tree.map(lambda a: a[back], cells)
+
+
+def _without_solver(model):
+    """The model with its static solver settings (`lane.Solver`'s fields) at `Model`'s
+    defaults, so that they do not key the compilation (the engine reads `Params.solver`)."""
+    return dataclasses.replace(model, **{f.name: f.default for f in dataclasses.fields(Model)
+                                         if f.name in Solver._fields})
 
 
 def as_arrays(model):
@@ -158,7 +171,7 @@ def walk_cells(model, S0, clock=None, *, chunk_size=None, checkpoint=None, progr
     checkpointed sweep stopped and started again resumes; meta describes the model for the
     checkpoint, and the engine's settings are added to it).
     Returns (Cells of numpy arrays [N], the sweep's info dict). Compiled once per model kind,
-    engine Config and chunk size.
+    engine Config and chunk size (every parameter value, tolerance and step count shares it).
     """
     from btslip_jax.simulation.sweep import sweep
 

@@ -47,6 +47,23 @@ class Config(NamedTuple):
     refill_slots: int = 16
 
 
+class Solver(NamedTuple):
+    """The model's solver settings as traced scalars (one compilation serves every value):
+    rtol, atol of the adaptive step; max_phase_time: the time limit of one phase (s);
+    max_steps: the solver steps one phase may take."""
+
+    rtol: jnp.ndarray
+    atol: jnp.ndarray
+    max_phase_time: jnp.ndarray
+    max_steps: jnp.ndarray
+
+    @classmethod
+    def of(cls, model) -> "Solver":
+        """The solver settings of `model` (`Model`'s static fields), as arrays."""
+        return cls(*(jnp.asarray(getattr(model, k), float) for k in cls._fields[:3]),
+                   jnp.asarray(model.max_steps))
+
+
 class Lane(NamedTuple):
     """The state of one lane (all fields scalars or small tuples of scalars).
 
@@ -164,13 +181,13 @@ class Trial(NamedTuple):
     failed: jnp.ndarray
 
 
-def trial(model, method, ln: Lane) -> Trial:
+def trial(model, method, solver: Solver, ln: Lane) -> Trial:
     """One trial step of the lane, its acceptance and what it crossed."""
     ph = _phase_args(model, ln)
     f, neural = _field(model, method, ph)
-    h = jnp.minimum(ln.h, ln.t_phase + model.max_phase_time - ln.t)
+    h = jnp.minimum(ln.h, ln.t_phase + solver.max_phase_time - ln.t)
     f0 = ln.f if method.fsal else f(ln.t, ln.y)
-    att = rk.attempt(method, f, neural, ln.t, ln.y, f0, h, model.rtol, model.atol)
+    att = rk.attempt(method, f, neural, ln.t, ln.y, f0, h, solver.rtol, solver.atol)
     accepted = att.err < 1.0
     factor = rk.step_factor(att.err, accepted)
     g1 = primary(ln.phase, model.body, att.y1, ln.t + h, ph)
