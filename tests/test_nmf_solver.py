@@ -82,55 +82,6 @@ def test_dense_output_ends_and_middle():
     np.testing.assert_allclose(mid[1], exact(0.1 + h / 2)[1], rtol=1e-9)
 
 
-def _chain(lam, mu, u):
-    """z1' = lam (u - z1), z2' = mu (z1 - z2) (a delay stage driving an activation, in Sat's
-    linear range) under a constant input u, q' = 0: its `rk.Neural`, and the exact solution
-    from (z1, z2) = (a, b): z1 = u + (a - u) e^(-lam t), z2 = u + (b - u) e^(-mu t) +
-    mu (a - u) (e^(-lam t) - e^(-mu t)) / (mu - lam), or + lam (a - u) t e^(-lam t) for equal
-    rates."""
-    def f(t, y):
-        return (jnp.zeros(1), None)
-
-    def forcing(t, q, z):
-        return (lam * u, mu * z[0]), (jnp.zeros(()), mu * lam * (u - z[0]))
-
-    def exact(t, a, b):
-        e_l, e_m = np.exp(-float(lam) * t), np.exp(-float(mu) * t)
-        driven = (float(lam) * t * e_l if float(lam) == float(mu)
-                  else float(mu) * (e_l - e_m) / (float(mu) - float(lam)))
-        return u + (a - u) * e_l, u + (b - u) * e_m + (a - u) * driven
-
-    return f, rk.Neural(rates=(lam, mu), forcing=forcing, depth=2), exact
-
-
-@pytest.mark.parametrize("lam, mu", [(1000.0, 1000.0), (1000.0, 400.0), (400.0, 1000.0)])
-@pytest.mark.parametrize("shared", [True, False])
-def test_fast_mode_of_a_chain_is_exact(lam, mu, shared):
-    """After a jump (z1 = 0 under u = 300: a delay stage far from its slow manifold) the
-    activation z2 that it drives carries e^(-lam t) in its forcing. With the fast modes
-    (`rk.fast_modes`, exact for a constant input) the step of h = 5 ms (5 and 2 lag times) is
-    exact to rounding, in the middle too, and so is the decayed mode; without them its error
-    is far above the tolerance. Equal rates as one object (the Jordan block's formula) and as
-    two (the general formula at |x - x_r| = 0)."""
-    lam_a = jnp.asarray(lam)
-    mu_a = lam_a if (shared and lam == mu) else jnp.asarray(mu)
-    f, neural, exact = _chain(lam_a, mu_a, 300.0)
-    y0 = (jnp.zeros(1), (jnp.asarray(0.0), jnp.asarray(0.2)))
-    h = 0.005
-    modes = rk.fast_modes(neural, 0.0, *y0)
-    np.testing.assert_allclose(modes[0], -300.0, rtol=1e-14)
-    with_modes = neural._replace(modes=modes)
-    a = rk.attempt(rk.TSIT5_LAGS, f, with_modes, 0.0, y0, f(0.0, y0), h, 1e-6, 1e-8)
-    np.testing.assert_allclose([float(v) for v in a.y1[1]], exact(h, 0.0, 0.2), rtol=1e-12)
-    mid = rk.dense(rk.TSIT5_LAGS, y0, a.k, h, 0.5, with_modes.rates)[1]
-    np.testing.assert_allclose([float(v) for v in mid], exact(h / 2, 0.0, 0.2), rtol=1e-12)
-    np.testing.assert_allclose(a.modes1[0], -300.0 * np.exp(-lam * h), rtol=1e-12)
-    assert float(a.err) < 1e-3
-    plain = rk.attempt(rk.TSIT5_LAGS, f, neural, 0.0, y0, f(0.0, y0), h, 1e-6, 1e-8)
-    assert float(plain.err) > 100.0
-    assert abs(float(plain.y1[1][1]) - exact(h, 0.0, 0.2)[1]) > 1e-3
-
-
 @pytest.fixture(scope="module")
 def nmf_stance():
     """(f, neural, y0, t0, reference) of nmF at 50 ms into single support from the gait
@@ -235,32 +186,3 @@ def test_swing_leg_lags_do_not_limit_the_step():
     before = (q, (stance, decaying))
     assert float(step(SINGLE_A, before).err) == float(step(SINGLE_A, before, live=False).err)
     assert float(step(SINGLE_A, before).err) > 1.0
-
-
-def test_nmf_jump_with_fast_modes():
-    """nmF after a jump: in single support before touchdown, the swing leg b's delayed force
-    decaying from 300 N (its forcing is 0), so its activations' forcing carries e^(-t / 1 ms).
-    With the fast modes the engine carries (`Lane.modes`, from `rk.fast_modes`), a step of
-    1 ms is accepted, its error against DOP853 at 1e-13 is below the tolerance and the
-    estimate within a factor 30 of it; without them the estimate is above 100."""
-    model = bj.nmf()
-    ctrl = model.controller
-    q, (stance, swing) = start_of_step(model.body, ctrl, jnp.asarray(S_SEED))
-    zero = jnp.zeros(())
-    F = jnp.asarray(300.0)
-    decaying = swing._replace(F_d=(F,), A_RF=ctrl.RF.stimulation(F),
-                              A_HAM=ctrl.HAM.stimulation(F))
-    ph = Phase(ctrl, (zero, swing_foot_x(model.body, q)), contact(SINGLE_A), (zero, zero))
-    y0 = (q, (stance, decaying))
-    f, neural = lane._field(model, rk.TSIT5_LAGS, ph)
-    modes = rk.fast_modes(neural, 0.0, *y0)
-    h = 0.001
-    a = rk.attempt(rk.TSIT5_LAGS, f, neural._replace(modes=modes), 0.0, y0, f(0.0, y0), h,
-                   1e-6, 1e-8)
-    ref = _reference(lambda t, y: vector_field(model.body, y, t, ph)[0], y0)(0.0, y0, h)
-    ref, got = ravel_pytree(ref)[0], ravel_pytree(a.y1)[0]
-    scale = 1e-8 + 1e-6 * np.maximum(np.abs(ref), np.abs(ravel_pytree(y0)[0]))
-    err = np.max(np.abs(got - ref) / scale)
-    assert err < 1.0 and err / 30 < float(a.err) < 30 * err, (err, float(a.err))
-    plain = rk.attempt(rk.TSIT5_LAGS, f, neural, 0.0, y0, f(0.0, y0), h, 1e-6, 1e-8)
-    assert float(plain.err) > 100.0, float(plain.err)

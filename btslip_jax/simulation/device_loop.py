@@ -166,7 +166,6 @@ def _advance(dev: Device, v):
     new = ln._replace(
         y=trees.where(acc, tr.att.y1, ln.y),
         f=trees.where(acc, tr.att.f1, ln.f) if method.fsal else ln.f,
-        modes=ln.modes if tr.att.modes1 is None else trees.where(acc, tr.att.modes1, ln.modes),
         t=jnp.where(acc, t1, ln.t), g=jnp.where(acc, tr.g1, ln.g),
         m=jnp.where(acc, tr.m1, ln.m), h=jnp.where(event, ln.h, tr.h * tr.factor),
         tries=ln.tries + 1,
@@ -285,5 +284,4 @@ def _proto(model, S):
         y=(q, z), f=f, t=zero, h=jnp.full_like(zero, 1e-3), phase=i0, t_phase=zero,
         foot=(zero, zero), td=(zero, zero), U=U, g=zero, m=zero, n=i0, tries=i0, cause=i0,
         cell=i0, S=S, clock=zero, tr=verdict.Trackers(zero, i0, jnp.asarray(True)),
-        modes=jax.tree.map(jnp.zeros_like, z),
         trials=i0, accepted=i0, waits=i0)

@@ -73,9 +73,8 @@ class Lane(NamedTuple):
     U: gains of this step; g, m: the phase's ending condition and the failure margin at
     (t, y); n: steps walked; tries: solver steps in this phase; cause: `Cause` code; cell:
     the start state's index (-1: idle); S: last section state; clock: the stance leg's clock
-    at S (s; `AbstractController`); tr: the stability rule's trackers (`verdict`); modes:
-    the neural states' fast modes at (t, y) (`rk.fast_modes`: set after each jump, decayed
-    over each step; a pytree like z); trials, accepted, waits: where the work went."""
+    at S (s; `AbstractController`); tr: the stability rule's trackers (`verdict`); trials,
+    accepted, waits: where the work went."""
 
     y: tuple
     f: tuple
@@ -95,7 +94,6 @@ class Lane(NamedTuple):
     S: jnp.ndarray
     clock: jnp.ndarray
     tr: verdict.Trackers
-    modes: tuple
     trials: jnp.ndarray
     accepted: jnp.ndarray
     waits: jnp.ndarray
@@ -105,11 +103,10 @@ def _phase_args(model, ln: Lane) -> Phase:
     return Phase(model.controller.with_gains(ln.U), ln.foot, contact(ln.phase), ln.td)
 
 
-def _field(model, method, ph: Phase, modes=None):
+def _field(model, method, ph: Phase):
     """(f, neural) of `rk.attempt`: the vector field (dq alone, (dq, None), for a method with
     `rk.Lags`: its stages take the lags' derivatives from their forcing, and no stage reads
-    dz), and the neural dynamics of the legs at a stage's body state (`rk.Neural`, with the
-    fast modes `modes` at the step's start)."""
+    dz), and the neural dynamics of the legs at a stage's body state (`rk.Neural`)."""
     ctrl = ph.controller
 
     def f(t, y):
@@ -130,19 +127,15 @@ def _field(model, method, ph: Phase, modes=None):
     # leg a's lags after its take-off drive nothing (no torque) and the next section resets
     # them; leg b's, in swing before its touchdown, are what its stance starts from
     live = (jax.tree.map(lambda _: ph.contact[0], rates), jax.tree.map(lambda _: 1.0, rates))
-    return f, rk.Neural((rates, rates), forcing, ctrl.neural_depth(), live, modes)
+    return f, rk.Neural((rates, rates), forcing, ctrl.neural_depth(), live)
 
 
 def _conditions(model, method, ln: Lane) -> Lane:
-    """f (FSAL methods), g and m of a lane at its (t, y, phase), and its fast modes (every
-    call follows a jump: a walk's start, an event's reset)."""
+    """f (FSAL methods), g and m of a lane at its (t, y, phase)."""
     ph = _phase_args(model, ln)
-    f, neural = _field(model, method, ph)
-    f = f(ln.t, ln.y) if method.fsal else ln.f
-    modes = ln.modes if method.lags is None else rk.fast_modes(neural, ln.t, *ln.y)
+    f = _field(model, method, ph)[0](ln.t, ln.y) if method.fsal else ln.f
     m, _ = failure_margin(model.body, ln.y[0], ph, ln.phase)
-    return ln._replace(f=f, g=primary(ln.phase, model.body, ln.y, ln.t, ph), m=m,
-                       modes=modes)
+    return ln._replace(f=f, g=primary(ln.phase, model.body, ln.y, ln.t, ph), m=m)
 
 
 def step_gains(model, S):
@@ -191,7 +184,7 @@ class Trial(NamedTuple):
 def trial(model, method, solver: Solver, ln: Lane) -> Trial:
     """One trial step of the lane, its acceptance and what it crossed."""
     ph = _phase_args(model, ln)
-    f, neural = _field(model, method, ph, ln.modes if method.lags is not None else None)
+    f, neural = _field(model, method, ph)
     h = jnp.minimum(ln.h, ln.t_phase + solver.max_phase_time - ln.t)
     f0 = ln.f if method.fsal else f(ln.t, ln.y)
     att = rk.attempt(method, f, neural, ln.t, ln.y, f0, h, solver.rtol, solver.atol)

@@ -152,27 +152,22 @@ class Neural(NamedTuple):
     (pytrees like z), whose components depend on each other down chains of at most depth;
     live: a pytree like z of 1 (the component's error counts) or 0 (it is read by nothing
     that follows, such as the lags of a leg that has taken off, which the next section
-    resets: its error does not limit the step), or None (every component counts); modes:
-    the fast modes' amplitudes beta at the step's start (a pytree like z, `fast_modes`), or
-    None (no mode is taken out of the forcing)."""
+    resets: its error does not limit the step), or None (every component counts)."""
 
     rates: object
     forcing: object
     depth: int = 1
     live: object = None
-    modes: object = None
 
 
 class Attempt(NamedTuple):
     """One trial step: y1, the scaled error norm, the stage derivatives k (for the dense
-    output; with `Lags`, (k, Hermite data, modes)), f(t1, y1) if the method is FSAL, and
-    the fast modes' amplitudes at t1 (`Neural.modes` decayed over the step; None without)."""
+    output; with `Lags`, (k, Hermite data)) and f(t1, y1) if the method is FSAL."""
 
     y1: tuple
     err: jnp.ndarray
     k: list
     f1: tuple | None
-    modes1: object = None
 
 
 def attempt(method: Method, f, neural: Neural | None, t, y0, f0, h, rtol, atol) -> Attempt:
@@ -212,58 +207,36 @@ def _per_rate(fn, rates):
 
 class _Weights(NamedTuple):
     """One rate's weights for a step: per stage `lag_weights` at its node, those of the
-    midpoint (the error estimate's dense output), `_correction`, and modes[r][j]: the
-    `_mode_weight` of the r-th distinct rate's fast mode at node j (the stages', then the
-    midpoint)."""
+    midpoint (the error estimate's dense output) and `_correction`."""
 
     stages: list
     mid: tuple
     correction: jnp.ndarray
-    modes: list
 
 
-def _mode_weight(x, x_r, theta, decays, same):
-    """int_0^theta e^(-x (theta - s)) e^(-x_r s) ds: a lag of rate x / h driven by a mode of
-    rate x_r / h, = theta e^(-x theta) for equal rates (the Jordan block's; `same`: one rate
-    object), else (e^(-min theta) - e^(-max theta)) / |x - x_r| written with expm1, exact to
-    rounding as the rates meet; decays: e^(-x theta), e^(-x_r theta)."""
-    if same:
-        return theta * decays[0]
-    d = jnp.abs(x - x_r)
-    slow = jnp.maximum(*decays)  # e^(-min(x, x_r) theta)
-    return jnp.where(d > 0, slow * -jnp.expm1(-d * theta) / jnp.where(d > 0, d, 1.0),
-                     theta * slow)
-
-
-def _step_weights(m, rates, h, modes):
-    """(the `_Weights` of every leaf of rates (a pytree like z), the list of them per distinct
-    rate (leaf object)): computed once per distinct rate, inside a loop of one trip that XLA
-    cannot count (it depends on the traced rates), so that they are buffers: XLA's CPU
-    fusion would otherwise copy their exponentials and series into every consumer, every
-    neural component of every stage and substitution (docs/engine.md, "Exponential lags,
-    kept": a quarter more instructions, and sweeps about 1.5x slower). modes: whether to
-    compute the modes' weights."""
+def _step_weights(m, rates, h):
+    """The `_Weights` of every leaf of rates (a pytree like z), computed once per distinct
+    rate (leaf object) and inside a loop of one trip that XLA cannot count (it depends on
+    the traced rates), so that they are buffers: XLA's CPU fusion would otherwise copy
+    their exponentials and series into every consumer, every neural component of every
+    stage and substitution (docs/engine.md, "Exponential lags, kept": a quarter more
+    instructions, and sweeps about 1.5x slower)."""
     distinct, back = _distinct(rates)
-    nodes = [float(c) for c in m.c[1:]] + [0.5]
 
     def weights(_, carry):
-        out = [_Weights([lag_weights(m.lags.vinv[i - 1], float(m.c[i]), r * h)
-                         for i in range(1, len(m.b))],
-                        lag_weights(m.lags.vinv[-1], 0.5, r * h), _correction(phis(-r * h, 5)),
-                        []) for r in distinct]
-        if not modes:
-            return out
-        decay = [[w.stages[j][1] for j in range(len(w.stages))] + [w.mid[1]] for w in out]
-        return [w._replace(modes=[[_mode_weight(r * h, r2 * h, c, (decay[a][j], decay[b][j]),
-                                                r2 is r) for j, c in enumerate(nodes)]
-                                  for b, r2 in enumerate(distinct)])
-                for a, (w, r) in enumerate(zip(out, distinct, strict=True))]
+        out = []
+        for r in distinct:
+            x = r * h
+            out.append(_Weights([lag_weights(m.lags.vinv[i - 1], float(m.c[i]), x)
+                                 for i in range(1, len(m.b))],
+                                lag_weights(m.lags.vinv[-1], 0.5, x),
+                                _correction(phis(-x, 5))))
+        return out
 
     zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype),
                          jax.eval_shape(lambda: weights(0, None)))
     trips = jnp.where(jnp.any(jnp.isnan(distinct[0])), 2, 1)  # 1; its value is the same for 2
-    per_rate = jax.lax.fori_loop(0, trips, weights, zeros)
-    return back(per_rate), per_rate
+    return back(jax.lax.fori_loop(0, trips, weights, zeros))
 
 
 def _pick(W, part):
@@ -273,113 +246,44 @@ def _pick(W, part):
 
 def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
     """`attempt` with the neural states z by the exponential stages m.lags, q by m's explicit
-    tableau, leaf by leaf. The fast modes (`_modes`) leave each forcing before its Hermite
-    data are taken, and their lags are integrated exactly (`_mode_weight`). The error of z:
-    the forcing's defect d = g(t0 + h/2) - P(1/2) at the midpoint of the step's dense output
-    (q by m's interpolation, z by the last stage's formula) times the effect on z1 of the
-    quartic correction d 16 sigma^2 (1 - sigma)^2 that removes it. k is (the stage
-    derivatives, the Hermite data of the last stage's forcing polynomial: g(0), h g'(0),
-    g(1), h g'(1), pytrees like z, the modes' coefficients)."""
+    tableau, leaf by leaf. The error of z: the forcing's defect d = g(t0 + h/2) - P(1/2) at
+    the midpoint of the step's dense output (q by m's interpolation, z by the last stage's
+    formula) times the effect on z1 of the quartic correction d 16 sigma^2 (1 - sigma)^2
+    that removes it. k is (the stage derivatives, the Hermite data of the last stage's
+    forcing polynomial: g(0), h g'(0), g(1), h g'(1), pytrees like z)."""
     q0, z0 = y0
-    assert float(m.c[-1]) == 1.0  # the last stage is at t0 + h: its data end the step
 
     def data(ti, Q, Z):
         """g and h dg/dt at a state."""
         g, gd = neural.forcing(ti, Q, Z)
         return g, jax.tree.map(lambda x: h * x, gd)
 
-    modes = neural.modes is not None
-    W, per_rate = _step_weights(m, neural.rates, h, modes)
-    xs = [r * h for r in _distinct(neural.rates)[0]] if modes else []
+    W = _step_weights(m, neural.rates, h)
     start = data(t, q0, z0)
-    gammas = _gammas(neural, t, q0, z0) if modes else []
-
-    def smooth(d, node):
-        """Forcing data (g, h g') at a node less the modes gamma_r e^(-x_r sigma)."""
-        decays = [w.stages[node][1] if node < len(w.stages) else w.mid[1] for w in per_rate]
-        return _without_modes(d, gammas, decays[:len(xs)], xs)
-
-    start_s = _without_modes(start, gammas, [1.0] * len(xs), xs)  # sigma = 0
     ks, Z = [f0], z0
     for i in range(1, len(m.b)):
         ti = t + m.c[i] * h
         Q = _combine(q0, h, m.a[i, :i], [k[0] for k in ks])
         Wi = _pick(W, lambda w, i=i: w.stages[i - 1])
-        known = jax.tree.map(lambda z, w, a, b, e: w[1] * z + h * (w[0][0] * a + w[0][1] * b)
-                             + e, z0, Wi, *start_s, _mode_terms(W, gammas, i - 1, h))
+        known = jax.tree.map(lambda z, w, a, b: w[1] * z + h * (w[0][0] * a + w[0][1] * b),
+                             z0, Wi, *start)
         for _ in range(neural.depth):
-            own = smooth(data(ti, Q, Z), i - 1)
+            own = data(ti, Q, Z)
             Z = jax.tree.map(lambda k, w, a, b: k + h * (w[0][2] * a + w[0][3] * b),
                              known, Wi, *own)
         ks.append(f(ti, (Q, Z)))
-    hermite = start_s + smooth(data(t + h, Q, Z), len(m.b) - 2)
+    hermite = start + data(t + h, Q, Z)
     q1 = _combine(q0, h, m.b, [k[0] for k in ks])
-    mid = len(m.b) - 1
-    z_mid, P_mid = _lag_dense(m, hermite, _pick(W, lambda w: w.mid), z0, h, 0.5,
-                              _mode_terms(W, gammas, mid, h))
+    z_mid, P_mid = _lag_dense(m, hermite, _pick(W, lambda w: w.mid), z0, h, 0.5)
     q_mid = _weighted(q0, h, m.dense(0.5), [k[0] for k in ks])
     g_mid = neural.forcing(t + h / 2, q_mid, z_mid)[0]
-    for gam, w in zip(gammas, per_rate, strict=False):  # less the modes at the midpoint
-        g_mid = jax.tree.map(lambda a, c, w=w: a - c * w.mid[1], g_mid, gam)
     err_z = jax.tree.map(lambda g, P, e: 16 * h * (g - P) * e, g_mid, P_mid,
                          _pick(W, lambda w: w.correction))
     if neural.live is not None:
         err_z = jax.tree.map(lambda e, w: w * e, err_z, neural.live)
     err = (_combine(jax.tree.map(jnp.zeros_like, q0), h, m.b_err, [k[0] for k in ks]), err_z)
     y1 = (q1, Z)
-    modes1 = jax.tree.map(lambda b, w: b * w.stages[-1][1], neural.modes, W) if modes else None
-    return Attempt(y1, error_norm(err, y0, y1, rtol, atol), (ks, hermite, gammas), ks[-1],
-                   modes1)
-
-
-def fast_modes(neural: Neural, t, q, z):
-    """beta: the fast mode of each neural component at (t, q, z), a pytree like z: its
-    distance from the slow manifold to first order, z - g / lam + g' / lam^2. After a jump
-    (a section's reset, a touchdown, a take-off) a lag relaxes to the slow manifold with
-    e^(-lam t); the lane sets beta there and decays it exactly over each step
-    (`Attempt.modes1`), so that the estimate's error (of order g'' / lam^3) is made at the
-    jumps only, and decays too."""
-    g, gd = neural.forcing(t, q, z)
-    return jax.tree.map(lambda z, lam, g, gd: z - (g - gd / lam) / lam, z, neural.rates, g, gd)
-
-
-def _gammas(neural, t, q0, z0):
-    """Per distinct rate r (`_distinct`): gamma_r, a pytree like z, the coefficient of
-    e^(-r (t' - t)) in each component's forcing, dg/dz . beta_r, with beta_r the modes
-    (`Neural.modes`) of the components of rate r (nmF: the last delay stage's drives the
-    activations). No cubic follows that exponential over a step of several lag times; its
-    lag is integrated exactly instead (`_mode_weight`)."""
-    leaves, tree = jax.tree.flatten(z0)
-    rates, betas = jax.tree.leaves(neural.rates), jax.tree.leaves(neural.modes)
-    out = []
-    for r in _distinct(neural.rates)[0]:
-        idx = [i for i, lam in enumerate(rates) if lam is r]
-
-        def g(sub, idx=idx):
-            z = list(leaves)
-            for i, v in zip(idx, sub, strict=True):
-                z[i] = v
-            return neural.forcing(t, q0, jax.tree.unflatten(tree, z))[0]
-
-        out.append(jax.jvp(g, ([leaves[i] for i in idx],), ([betas[i] for i in idx],))[1])
-    return out
-
-
-def _without_modes(d, gammas, decays, xs):
-    """Forcing data (g, h g') at a node less the modes gamma_r e^(-x_r sigma), with decays
-    e^(-x_r sigma) at the node (x_r = r h)."""
-    g, hg = d
-    for gam, e, x in zip(gammas, decays, xs, strict=True):
-        g = jax.tree.map(lambda a, c, e=e: a - c * e, g, gam)
-        hg = jax.tree.map(lambda a, c, e=e, x=x: a + x * c * e, hg, gam)
-    return g, hg
-
-
-def _mode_terms(W, gammas, node, h):
-    """h sum_r gamma_r `_mode_weight`(x, x_r, node): the modes' part of each component at a
-    node (a pytree like W's, whose leaves are `_Weights`; 0 without modes)."""
-    return jax.tree.map(lambda w, *gs: h * sum(w.modes[r][node] * g for r, g in enumerate(gs)),
-                        W, *gammas, is_leaf=lambda x: isinstance(x, _Weights))
+    return Attempt(y1, error_norm(err, y0, y1, rtol, atol), (ks, hermite), ks[-1])
 
 
 def _correction(ph):
@@ -388,14 +292,13 @@ def _correction(ph):
     return 2 * ph[3] - 12 * ph[4] + 24 * ph[5]
 
 
-def _lag_dense(m, hermite, W, z0, h, theta, modes):
+def _lag_dense(m, hermite, W, z0, h, theta):
     """(z(theta), P(theta)): the last stage's formula and its forcing polynomial at theta,
-    with W the `lag_weights` at theta of each component (a pytree like z) and modes the
-    fast modes' part at theta (`_mode_terms`)."""
+    with W the `lag_weights` at theta of each component (a pytree like z)."""
     vinv = m.lags.vinv[-1]
-    z = jax.tree.map(lambda z, w, e, *d: w[1] * z + e + h * sum(wj * dj for wj, dj in
-                                                               zip(w[0], d, strict=True)),
-                     z0, W, modes, *hermite)
+    z = jax.tree.map(lambda z, w, *d: w[1] * z + h * sum(wj * dj for wj, dj in
+                                                           zip(w[0], d, strict=True)),
+                     z0, W, *hermite)
     p = [sum(float(vinv[k, j]) * theta ** k for k in range(vinv.shape[0]))
          for j in range(vinv.shape[1])]  # P(theta) = sum_j p_j data_j
     return z, jax.tree.map(lambda *d: sum(pj * dj for pj, dj in zip(p, d, strict=True)),
@@ -437,16 +340,10 @@ def dense(method: Method, y0, k, h, theta, rates=None):
     w = method.dense(theta)
     if method.lags is None:
         return _weighted(y0, h, w, k)
-    ks, hermite, gammas = k
-    distinct = _distinct(rates)[0] if gammas else []
+    ks, hermite = k
     W = _per_rate(lambda r: lag_weights(method.lags.vinv[-1], theta, r * h), rates)
-    decay = {id(r): jnp.exp(-r * h * theta) for r in distinct}
-    E = _per_rate(lambda r: [_mode_weight(r * h, r2 * h, theta, (decay[id(r)], decay[id(r2)]),
-                                          r2 is r) for r2 in distinct], rates)
-    modes = jax.tree.map(lambda e, *gs: h * sum(er * g for er, g in zip(e, gs, strict=True)),
-                         E, *gammas, is_leaf=lambda x: isinstance(x, list))
     return (_weighted(y0[0], h, w, [kj[0] for kj in ks]),
-            _lag_dense(method, hermite, W, y0[1], h, theta, modes)[0])
+            _lag_dense(method, hermite, W, y0[1], h, theta)[0])
 
 
 def _weighted(y0, h, w, ks):
