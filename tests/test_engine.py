@@ -115,7 +115,8 @@ def test_no_solver_failures_paper_grid_and_random_starts():
     """Every failure has a physical cause, none 'solver' or 'timeout': the paper grid at
     rtol 1e-6 and 1e-8, and 3000 starts perturbed in all five components. (In chunks of the
     coarse grid's size: the tolerances are traced, so one compilation serves the module.)"""
-    chunk = chunk_for(len(grid_starts(MODEL, S_FMCH, GRIDS["coarse"]())))
+    phi, phid = GRIDS["coarse"]()
+    chunk = chunk_for(len(phi) * len(phid))
     for rtol in (1e-6, 1e-8):
         model = bj.fmch(rtol=rtol, atol=rtol / 100)
         cells = walk_cells(model, grid_starts(model, S_FMCH, paper_grid()), target_speed=1.0,
