@@ -63,6 +63,19 @@ def test_resume_identical_and_mismatch_refused(coarse):
               checkpoint=str(ck), progress=False)
 
 
+def test_walk_cells_checkpoint_refuses_another_model(tmp_path):
+    """walk_cells fingerprints the model itself (no meta given): a checkpoint resumes under
+    the same model and is refused under another tolerance, step budget or parameter value."""
+    S0 = np.repeat(S_STAR[None], 4, axis=0)
+    first = bj.walk_cells(MODEL, S0, steps=3, target_speed=1.0, checkpoint=tmp_path)[1]
+    again = bj.walk_cells(MODEL, S0, steps=3, target_speed=1.0, checkpoint=tmp_path)[1]
+    assert first["resumed_chunks"] == 0 and again["resumed_chunks"] == again["chunks"] == 1
+    for change in ({"rtol": 1e-7}, {"max_steps": 100}, {"k_N": 41.0}):
+        with pytest.raises(ValueError, match="model"):
+            bj.walk_cells(bj.replace(MODEL, **change), S0, steps=3, target_speed=1.0,
+                          checkpoint=tmp_path)
+
+
 def test_states_overload_validates():
     with pytest.raises(ValueError, match="S0"):
         sweep_states(MODEL, np.zeros((3, 4)))

@@ -11,6 +11,7 @@ import numpy as np
 from btslip_jax.analysis.gait import find_gait
 from btslip_jax.analysis.perturb import rotate_trunk
 from btslip_jax.constants import DEG, GRIDS, paper_grid  # noqa: F401 (GRIDS re-exported)
+from btslip_jax.mechanics.model import model_meta
 
 
 class Basin(NamedTuple):
@@ -32,17 +33,6 @@ class Basin(NamedTuple):
     meta: dict
 
 
-def model_meta(model):
-    """JSON-able description of a model: its name, static settings, its tree structure (every
-    static field of every module: readings such as vbla, lags, front, replay) and every
-    numeric leaf."""
-    leaves = jax.tree_util.tree_leaves_with_path(model)
-    params = {jax.tree_util.keystr(k): np.asarray(v).tolist() for k, v in leaves}
-    return {"name": model.name, "rtol": model.rtol, "atol": model.atol,
-            "max_phase_time": model.max_phase_time,
-            "structure": str(jax.tree_util.tree_structure(model)), "params": params}
-
-
 def sweep_states(model, S0, steps=50, *, rule="settled", target_speed=None, chunk_size=None,
                  checkpoint=None, progress=True, meta=None, band=0.05, window=10, **engine):
     """Walk from every row of S0: Float[N 5] (section states, perturbations in any direction)
@@ -55,8 +45,7 @@ def sweep_states(model, S0, steps=50, *, rule="settled", target_speed=None, chun
 
     cells, info = walk_cells(model, S0, steps=steps, rule=rule, target_speed=target_speed,
                              band=band, window=window, chunk_size=chunk_size,
-                             checkpoint=checkpoint, progress=progress,
-                             meta={**(meta or {}), "model": model_meta(model)}, **engine)
+                             checkpoint=checkpoint, progress=progress, meta=meta, **engine)
     info["engine"] = {"trials": int(cells.trials.sum()), "accepted": int(cells.accepted.sum()),
                       "waits": int(cells.waits.sum()), "walking_steps": int(cells.steps.sum())}
     return {"stable": cells.stable, "steps": cells.steps, "cause": cells.cause,

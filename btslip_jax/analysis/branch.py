@@ -7,9 +7,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from btslip_jax.analysis.basin import model_meta, versions
+from btslip_jax.analysis.basin import versions
 from btslip_jax.cache import atomic_write
-from btslip_jax.mechanics.model import build_model, parameters, replace
+from btslip_jax.mechanics.model import build_model, model_meta, parameters, replace
 
 KINDS = ("fold", "unit_multiplier", "period_doubling", "neimark_sacker")
 """Special point kinds: fold (the branch turns back in p: a saddle-node, where a multiplier
@@ -138,7 +138,7 @@ def _stem(path):
 
 def save_branch(branch: Branch, path):
     """Save as PATH.npz (the arrays) and PATH.json (param, stop, special points, settings,
-    the model: `model_spec` and `basin.model_meta`, versions); both written atomically."""
+    the model: `model_spec` and `model_meta`, versions); both written atomically."""
     import io
 
     path = _stem(path)

@@ -18,9 +18,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btslip_jax.analysis.basin import model_meta, sweep_states
+from btslip_jax.analysis.basin import sweep_states
 from btslip_jax.analysis.perturb import rotate_trunk
 from btslip_jax.constants import check_rule
+from btslip_jax.mechanics.model import model_meta
 from btslip_jax.simulation.progress import emit
 
 SECTION = ("xd", "y", "yd", "phi", "phid")

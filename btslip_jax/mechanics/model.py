@@ -3,7 +3,9 @@
 import dataclasses
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from btslip_jax.mechanics.body import Body
 from btslip_jax.mechanics.checks import FieldError, check_choice, check_field
@@ -141,6 +143,17 @@ def _apply(model, top, body, ctrl, muscles):
                            alias=lambda f, m=m: f"{m}_{f}")
     controller = _rebuild(controller, ctrl)
     return _rebuild(model, {**top, "body": new_body, "controller": controller})
+
+
+def model_meta(model) -> dict:
+    """JSON-able description of a model, for checkpoints and saved results: its name, its
+    solver settings, its tree structure (every static field of every module: readings such as
+    vbla, lags, front, replay) and every numeric leaf."""
+    leaves = jax.tree_util.tree_leaves_with_path(model)
+    params = {jax.tree_util.keystr(k): np.asarray(v).tolist() for k, v in leaves}
+    return {"name": model.name, "rtol": model.rtol, "atol": model.atol,
+            "max_phase_time": model.max_phase_time, "max_steps": model.max_steps,
+            "structure": str(jax.tree_util.tree_structure(model)), "params": params}
 
 
 def replace(model, **changes):

@@ -37,7 +37,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from btslip_jax.constants import RULES, check_rule
-from btslip_jax.mechanics.model import Model
+from btslip_jax.mechanics.model import Model, model_meta
 from btslip_jax.simulation.device_loop import TAIL_SHRINK, Cells, run_device
 from btslip_jax.simulation.lane import Config, Solver
 from btslip_jax.simulation.step import default_clock
@@ -168,8 +168,9 @@ def walk_cells(model, S0, clock=None, *, chunk_size=None, checkpoint=None, progr
     stability reading (`walk.is_stable`); lanes (LANES), event_slots (lanes / 8),
     refill_slots (lanes / 16): the engine's widths per device (module docstring).
     chunk_size (default `chunk_for(N)`), checkpoint, progress, meta: as `simulation.sweep` (a
-    checkpointed sweep stopped and started again resumes; meta describes the model for the
-    checkpoint, and the engine's settings are added to it).
+    checkpointed sweep stopped and started again resumes; the model (`model_meta`: its
+    parameters and solver settings) and the engine's settings are added to meta, so a
+    checkpoint of another model or tolerance is refused, not resumed).
     Returns (Cells of numpy arrays [N], the sweep's info dict). Compiled once per model kind,
     engine Config and chunk size (every parameter value, tolerance and step count shares it).
     """
@@ -181,7 +182,8 @@ def walk_cells(model, S0, clock=None, *, chunk_size=None, checkpoint=None, progr
         np.asarray(clock, float)
     params = make_params(model, **options)
     chunk = chunk_for(n) if chunk_size is None else int(chunk_size)
-    meta = {**(meta or {}), "steps": int(params.steps), "engine": params.cfg._asdict(),
+    meta = {**(meta or {}), "model": model_meta(model), "steps": int(params.steps),
+            "engine": params.cfg._asdict(),
             "reading": {k: v for k, v in options.items() if k in ("rule", "band", "window")},
             "target_speed": float(params.target), "cells": n}
     out, info = sweep(batch_fn, (S0, clock), params=params, pad_value=np.nan, chunk_size=chunk,
