@@ -72,17 +72,20 @@ def test_engine_equals_walks_200_random_cells():
     compare_with_walks(MODEL, S0, cells, range(200), 1.0, 1e-4, min_kept=190)
 
 
-def assert_same_walks(a, b, keep=None):
-    """Identical verdicts, steps and causes on the cells `keep` (Bool[N], default all: cells
-    with a margin, tests/margins.py); their states agree to a tenth of the solver's tolerance
-    (rtol 1e-6, atol 1e-8): XLA's arithmetic differs in the last bits between batch widths,
-    and an adaptive step taken differently carries that on (seen: 2e-11)."""
-    keep = slice(None) if keep is None else np.asarray(keep)
+def assert_same_walks(a, b, keep):
+    """Identical verdicts, steps and causes on the cells `keep` (Bool[N]: the cells with a
+    margin, tests/margins.py); their last section states agree to ten times the solver's
+    tolerance (rtol 1e-6, atol 1e-8). XLA's arithmetic differs in the last bits between batch
+    widths and between CPUs (AVX-512 or not), so the adaptive steps of two runs may part, and
+    each run's state is then only within the solver's error of the other's: seen 4.9e-7
+    relative, 3.7e-8 absolute after 50 steps on an AVX-512 CPU (2e-11 where the steps
+    coincide). Two different cells' states differ by far more."""
+    keep = np.asarray(keep)
     for key in ("steps", "cause", "stable"):
         np.testing.assert_array_equal(np.asarray(getattr(a, key))[keep],
                                       np.asarray(getattr(b, key))[keep])
-    np.testing.assert_allclose(np.asarray(a.S)[keep], np.asarray(b.S)[keep], rtol=1e-7,
-                               atol=1e-9)
+    np.testing.assert_allclose(np.asarray(a.S)[keep], np.asarray(b.S)[keep], rtol=1e-5,
+                               atol=1e-7)
 
 
 def test_result_independent_of_lanes_and_slots(coarse_cells, coarse_margin):
@@ -187,5 +190,7 @@ def test_two_devices_equal_one():
     assert [r["devices"] for r in runs] == [1, 2]
     one, two = (Cells(**{k: np.asarray(r[k]) for k in ("steps", "cause", "stable", "S")})
                 for r in runs)
-    assert_same_walks(one, two)
-    assert len(set(runs[0]["steps"])) > 1
+    keep = with_margin(MODEL, S0, 1.0)
+    assert keep.sum() >= 36, keep.sum()
+    assert_same_walks(one, two, keep)
+    assert len(set(one.steps[keep])) > 1
