@@ -104,17 +104,22 @@ def test_neural_rates_and_forcing_are_the_lag_equations(lags):
     assert np.all(np.triu(J) == 0.0) and np.any(J != 0.0), J
 
 
+@eqx.filter_jit
+def _force_grad_fv(m, A, phi_h, phid_h):
+    """F, dF/d(phi_h, phid_h) and f_v at one point (compiled once per muscle: 300 examples)."""
+    F, g = jax.value_and_grad(lambda p, v: m.force(A, p, v), argnums=(0, 1))(phi_h, phid_h)
+    return F, g, m.force_velocity(m.velocity(phid_h))
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.floats(-1e3, 1e3, allow_nan=False), st.floats(-1e3, 1e3, allow_nan=False),
        st.floats(0.0, 1.0))
 def test_no_nan_over_whole_range(phi_h, phid_h, A):
     for m in (M, Muscle(phi_ref=HAM_PHI_REF, G=0.936 / 2000.0, sign=-1)):
-        F = float(m.force(A, phi_h, phid_h))
-        g = jax.grad(lambda p, v, m=m: m.force(A, p, v), argnums=(0, 1))(phi_h, phid_h)
-        assert np.isfinite(F) and F >= 0
+        F, g, fv = _force_grad_fv(m, *map(jnp.asarray, (A, phi_h, phid_h)))
+        assert np.isfinite(float(F)) and float(F) >= 0
         assert all(np.isfinite(float(x)) for x in g)
-        fv = float(m.force_velocity(m.velocity(phid_h)))
-        assert 0.0 <= fv <= m.N + (m.N - 1) / (7.56 * m.kappa) + 1e-12
+        assert 0.0 <= float(fv) <= m.N + (m.N - 1) / (7.56 * m.kappa) + 1e-12
 
 
 def test_stimulation_rounded_corners():

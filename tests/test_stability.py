@@ -1,5 +1,7 @@
 """Basin stability, its interval, adaptive refinement, boundary measures and the parameter
-grid (issue 23). The engine cases walk FMCH 12 steps in chunks of 256 (one compilation)."""
+grid (issue 23). The engine cases walk FMCH 12 steps in chunks of `engine.SMALL` (32): the
+narrow program alone, which the other files' margins compile too (one compilation for the
+session, through the persistent cache)."""
 
 import math
 
@@ -18,6 +20,7 @@ from btslip_jax.analysis.boundary import (
 from btslip_jax.analysis.perturb import rotate_trunk
 from btslip_jax.analysis.stability import samples_for_width, wilson_interval
 from btslip_jax.constants import DEG
+from btslip_jax.simulation.engine import SMALL
 
 S_STAR = np.array([1.0, 1.0905786, 0.0, np.pi / 2, 0.0183976])  # find_gait(bj.fmch())
 
@@ -27,7 +30,7 @@ class _Gait:
 
 
 MODEL = bj.fmch(rtol=1e-6, atol=1e-8)
-RUN = dict(steps=12, chunk_size=256)
+RUN = dict(steps=12, chunk_size=SMALL)
 BOX = {"phi": (75 * DEG, 105 * DEG), "phid": (-120 * DEG, 80 * DEG)}
 FALL = np.asarray(rotate_trunk(MODEL, S_STAR, 60 * DEG, -200 * DEG))
 
@@ -44,7 +47,7 @@ def test_against_a_direct_count(small):
     S0 = np.array([np.asarray(rotate_trunk(MODEL, S_STAR, a, b)) for a, b in zip(phi, phid,
                                                                                  strict=True)])
     np.testing.assert_allclose(small.starts, S0, rtol=0, atol=1e-14)
-    cells, _ = bj.walk_cells(MODEL, S0, steps=12, target_speed=1.0, chunk_size=256)
+    cells, _ = bj.walk_cells(MODEL, S0, target_speed=1.0, **RUN)
     np.testing.assert_array_equal(small.stable, cells.stable)
     assert 0 < small.stable.sum() < 64  # both outcomes
     S = cells.stable.mean()
@@ -53,13 +56,12 @@ def test_against_a_direct_count(small):
     assert small.interval == pytest.approx(wilson_interval(cells.stable.sum(), 64))
 
 
-@pytest.mark.slow
 def test_reproducible_by_seed_and_resumable(small, tmp_path):
     again = bj.basin_stability(MODEL, _Gait, BOX, 64, seed=3, checkpoint=tmp_path, **RUN)
     np.testing.assert_array_equal(again.samples, small.samples)
     np.testing.assert_array_equal(again.stable, small.stable)
     resumed = bj.basin_stability(MODEL, _Gait, BOX, 64, seed=3, checkpoint=tmp_path, **RUN)
-    assert resumed.meta["sweep"]["resumed_chunks"] == resumed.meta["sweep"]["chunks"] == 1
+    assert resumed.meta["sweep"]["resumed_chunks"] == resumed.meta["sweep"]["chunks"] == 2
     np.testing.assert_array_equal(resumed.stable, small.stable)
     np.testing.assert_array_equal(resumed.cause, small.cause)
     with pytest.raises(ValueError, match="differ"):  # another seed, same directory
@@ -70,7 +72,6 @@ def test_reproducible_by_seed_and_resumable(small, tmp_path):
     np.testing.assert_array_equal(prefix.samples, small.samples[:16])
 
 
-@pytest.mark.slow
 def test_known_fractions_through_the_engine():
     """A sampler putting the draws below 1/2 at the gait and the rest at a fall: the fraction
     is that share; a box of falls only has S = 0 and an interval from 0."""
@@ -118,13 +119,12 @@ def test_bad_width(width):
         samples_for_width(0.1, method="exact")
 
 
-@pytest.mark.slow
 def test_refinement_against_the_full_grid():
     """21 x 21 cells of BOX from a 6 x 6 lattice: every walked cell equals the full grid's,
     and few filled cells differ."""
     r = bj.refine_basin(MODEL, _Gait, BOX["phi"], BOX["phid"], coarse=(6, 6), target=(21, 21),
                         **RUN)
-    full = bj.basin(MODEL, r.phi, r.phid, 12, gait=_Gait, chunk_size=256, progress=False)
+    full = bj.basin(MODEL, r.phi, r.phid, gait=_Gait, progress=False, **RUN)
     assert r.walks == sum(r.levels) < full.stable.size and r.levels[0] == 36
     np.testing.assert_array_equal(r.stable[r.walked], full.stable[r.walked])
     np.testing.assert_array_equal(r.cause[r.walked], full.cause[r.walked])
@@ -167,7 +167,6 @@ def test_refine_grid_follows_a_missed_feature():
     assert walked[boundary_cells(truth)].all() and walked.mean() < 0.05
 
 
-@pytest.mark.slow
 def test_grid_equals_separate_calls():
     values = ((0.24, 0.28), (np.pi, np.pi + 0.05))
     events = []
@@ -221,7 +220,6 @@ def test_uncertainty_exponent_synthetic():
     assert math.isnan(fit_exponent(eps, np.zeros(5)))
 
 
-@pytest.mark.slow
 def test_uncertainty_exponent_walks():
     r = bj.uncertainty_exponent(MODEL, _Gait, BOX, 16, (0.01, 0.1), seed=2, **RUN)
     assert r.walks == 16 * 5 and r.f.shape == (2,) and np.all((0 <= r.f) & (r.f <= 1))
