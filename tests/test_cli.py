@@ -73,13 +73,14 @@ def finish(proc, timeout=600):
 
 @pytest.fixture(scope="module")
 def runs(env):
-    """The library reference beside `btslip gait`, then `btslip walk`, which reuses the gait
-    and the exported programs that `gait` stored in the cache."""
-    ref_p = subprocess.Popen([sys.executable, "-c", REFERENCE], env=env, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+    """`btslip gait`, then `btslip walk`, which reuses the gait and the exported programs that
+    `gait` stored in the cache, then the library reference, which reuses both (one after the
+    other: run side by side, two processes compiled the same programs on the same cores)."""
     gait = finish(start(env, "gait", "--model", "fmch", "--json"))
     walk = finish(start(env, "walk", "--model", "fmch", *WALK_ARGS, "--json"))
-    code, out, err = finish(ref_p)
+    ref = subprocess.run([sys.executable, "-c", REFERENCE], env=env, capture_output=True,
+                         text=True, timeout=600)
+    code, out, err = ref.returncode, ref.stdout, ref.stderr
     assert code == 0, err
     return {"gait": gait, "walk": walk, "ref": json.loads(out)}
 
