@@ -15,7 +15,7 @@ import btslip_jax as bj
 from btslip_jax.analysis.basin import GRIDS, paper_grid
 from btslip_jax.analysis.perturb import rotate_trunk
 from btslip_jax.constants import CAUSES
-from btslip_jax.simulation.engine import chunk_for, walk_cells
+from btslip_jax.simulation.engine import SMALL, chunk_for, walk_cells
 from btslip_jax.simulation.walk import RULES, is_stable, walk_jit
 
 S_FMCH = np.array([1.0, 1.0905786, 0.0, np.pi / 2, 0.0183976])  # find_gait(fmch()).S
@@ -160,14 +160,19 @@ def test_bad_input():
         walk_cells(MODEL, S_FMCH[None], lanes=0)
 
 
+# The session's compilation cache (tests/conftest.py): on one device the small sweep's program
+# is the one this module's margins compiled.
 SCRIPT = """
-import json, sys, numpy as np
+import json, os, sys, numpy as np
+import jax
 import btslip_jax as bj
 bj.use_all_cores(int(sys.argv[2]))
-from btslip_jax.simulation.engine import chunk_for, walk_cells
+if os.environ.get("BTSLIP_TEST_JAX_CACHE"):
+    jax.config.update("jax_compilation_cache_dir", os.environ["BTSLIP_TEST_JAX_CACHE"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+from btslip_jax.simulation.engine import walk_cells
 S0 = np.array(json.loads(sys.argv[1]))
-c = walk_cells(bj.fmch(rtol=1e-6, atol=1e-8), S0, target_speed=1.0, lanes=16)[0]
-import jax
+c = walk_cells(bj.fmch(rtol=1e-6, atol=1e-8), S0, target_speed=1.0)[0]
 print(json.dumps({"devices": jax.device_count(), "steps": c.steps.tolist(),
                   "cause": c.cause.tolist(), "stable": c.stable.tolist(),
                   "S": c.S.tolist()}))
@@ -180,7 +185,8 @@ class Cells:
 
 
 def test_two_devices_equal_one():
-    S0 = random_starts(40, seed=2)
+    """A small sweep (32 cells: 16 per device) on two devices walks as on one."""
+    S0 = random_starts(SMALL, seed=2)
     runs = []
     for n in (1, 2):
         env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
@@ -191,6 +197,6 @@ def test_two_devices_equal_one():
     one, two = (Cells(**{k: np.asarray(r[k]) for k in ("steps", "cause", "stable", "S")})
                 for r in runs)
     keep = with_margin(MODEL, S0, 1.0)
-    assert keep.sum() >= 36, keep.sum()
+    assert keep.sum() >= 28, keep.sum()
     assert_same_walks(one, two, keep)
     assert len(set(one.steps[keep])) > 1
