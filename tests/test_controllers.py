@@ -60,14 +60,20 @@ def test_vpp_walker_gait_linearize_walk(vpp_gait):
     assert bool(w.stable) and int(w.n_steps) == 50
 
 
-def test_vpp_walker_basin_and_push(vpp_gait):
-    model = bj.vpp_walker()
-    b = bj.basin(model, *bj.GRIDS["coarse"](), steps=20, gait=vpp_gait, progress=False)
-    stable = np.asarray(b.stable)
-    assert 0 < stable.mean() < 1  # a basin with a border inside the coarse grid
-    p = bj.push(model, vpp_gait, phid=-30 * bj.DEG, strides=20)
+def test_vpp_walker_push(vpp_gait):
+    p = bj.push(bj.vpp_walker(), vpp_gait, phid=-30 * bj.DEG, strides=20)
     # the trunk mode is weakly damped (0.962 per step): the swing decays, with no fall
     assert not p.fell and p.phi_range[3] > 3 and p.phi_range[-2] < 0.5 * p.phi_range[3]
+
+
+@pytest.mark.slow
+def test_vpp_walker_basin(vpp_gait):
+    """(Slow: the engine compiles for this model kind, about 30 s; the default suite has
+    FMCH's basins and nmF's engine walks.)"""
+    b = bj.basin(bj.vpp_walker(), *bj.GRIDS["coarse"](), steps=20, gait=vpp_gait,
+                 progress=False)
+    stable = np.asarray(b.stable)
+    assert 0 < stable.mean() < 1  # a basin with a border inside the coarse grid
 
 
 def test_preflex_clocks():

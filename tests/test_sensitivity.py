@@ -1,10 +1,13 @@
 """multiplier_sensitivity: d|lambda_i|/dp of a gait's Floquet multipliers against central
-differences of re-found gaits (FMCH in the default suite, nmF marked slow), the neutral
-multiplier of FMCH, a parameter that breaks FMCH's speed family, the names of `parameters`
-through `replace`, and the bad inputs.
+differences of re-found gaits, the neutral multiplier of FMCH, a parameter that breaks FMCH's
+speed family, the names of `parameters` through `replace`, and the bad inputs.
 
-Each model kind compiles the second-order forward-mode Jacobian once (module-scoped fixtures);
-later calls for other parameter values of the kind reuse it.
+Each model kind compiles the second-order forward-mode Jacobian once (module-scoped fixtures;
+later calls for other parameter values of the kind reuse it). That costs 1-2 minutes of the
+suite's 2 cores per kind, so the tests that compute a sensitivity are slow (-m slow) for FMCH
+and nmF alike; the default suite keeps the refusals made before any solve, and the first-order
+implicit derivative and the Jacobians against finite differences (tests/test_fixed_point.py,
+tests/test_linearize.py).
 """
 
 import json
@@ -49,6 +52,7 @@ def central_difference(model, gait, name, speed):
     return (4 * D(h / 2) - D(h)) / 3
 
 
+@pytest.mark.slow
 def test_fmch_matches_central_differences(fmch_case):
     model, gait, sens = fmch_case
     assert sens.names == FMCH_NAMES and sens.neutral is not None and not sens.family_breaking
@@ -71,6 +75,7 @@ def test_fmch_matches_central_differences(fmch_case):
                                np.conj(sens.d_multiplier[:, live[1]]), rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_fmch_phi_h0_breaks_the_speed_family(fmch_case):
     """Off phi_h0 = pi FMCH leans its trunk and selects its speed: no gait at 1 m/s persists,
     so the derivatives in phi_h0 are NaN (the default names: every parameter)."""
@@ -93,13 +98,19 @@ def test_fmch_phi_h0_breaks_the_speed_family(fmch_case):
     assert d["multipliers"][sens.neutral][0] == pytest.approx(1.0, abs=1e-6)
 
 
-def test_bad_inputs(fmch_case):
-    model, gait, _ = fmch_case
+def test_bad_names_refused_before_any_solve():
+    """(No gait is needed: the names are checked first.)"""
+    model = bj.fmch()
     with pytest.raises(ValueError, match=r"unknown parameters \['HAM_G'\].*valid names.*k_N"):
-        bj.multiplier_sensitivity(model, gait, names=("k_N", "HAM_G"))
+        bj.multiplier_sensitivity(model, None, names=("k_N", "HAM_G"))
     with pytest.raises(ValueError, match="repeated"):
-        bj.multiplier_sensitivity(model, gait, names=("k_N", "k_N"))
-    # the gait of another model (k_N 1 % higher): its residual is named
+        bj.multiplier_sensitivity(model, None, names=("k_N", "k_N"))
+
+
+@pytest.mark.slow
+def test_another_models_gait_refused(fmch_case):
+    """The gait of another model (k_N 1 % higher): its residual is named."""
+    model, gait, _ = fmch_case
     with pytest.raises(ValueError, match=r"not a fixed point of this model: residual .* > "):
         bj.multiplier_sensitivity(bj.replace(model, k_N=40.4), gait, names=FMCH_NAMES)
 
@@ -121,7 +132,7 @@ def test_parameter_names_round_trip_through_replace(factory):
             {n: v for n, v in params.items() if n != name}, name
 
 
-# ---- nmF (its own compilation: slow) -----------------------------------------------------------
+# ---- nmF (its own compilation) ----------------------------------------------------------------
 
 NMF_NAMES = ("HAM_G", "mu", "dP")
 
