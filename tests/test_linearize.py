@@ -19,11 +19,10 @@ def _fd(f, x, h):
 def test_jacobians_match_finite_differences(nmf_model, nmf_gait):
     lin = linearize(nmf_model, nmf_gait)
     S, U = jnp.asarray(nmf_gait.S), jnp.asarray(nmf_gait.U)
-    fS = jax.jit(lambda s: step_map(nmf_model, s, U)[0])
-    fU = jax.jit(lambda u: step_map(nmf_model, S, u)[0])
+    P = jax.jit(lambda s, u: step_map(nmf_model, s, u)[0])  # one compilation for both
     # h = 1e-5 (state) and 1e-5 (gains, ~1e-5 relative): checked 1e-4..1e-7, this is the
     # best trade-off of truncation and integration noise at rtol 1e-8
-    A_fd, B_fd = _fd(fS, S, 1e-5), _fd(fU, U, 1e-5)
+    A_fd, B_fd = _fd(lambda s: P(s, U), S, 1e-5), _fd(lambda u: P(S, u), U, 1e-5)
     assert np.linalg.norm(lin.A - A_fd) / np.linalg.norm(lin.A) < 1e-5
     assert np.linalg.norm(lin.B - B_fd) / np.linalg.norm(lin.B) < 1e-5
     np.testing.assert_allclose(np.sort(np.abs(lin.multipliers)),
