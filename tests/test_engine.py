@@ -187,6 +187,8 @@ class Cells:
 def test_two_devices_equal_one():
     """A small sweep (32 cells: 16 per device) on two devices walks as on one."""
     S0 = random_starts(SMALL, seed=2)
+    keep = with_margin(MODEL, S0, 1.0)  # first: it compiles the program the subprocesses reuse
+    assert keep.sum() >= 28, keep.sum()
     runs = []
     for n in (1, 2):
         env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
@@ -196,7 +198,5 @@ def test_two_devices_equal_one():
     assert [r["devices"] for r in runs] == [1, 2]
     one, two = (Cells(**{k: np.asarray(r[k]) for k in ("steps", "cause", "stable", "S")})
                 for r in runs)
-    keep = with_margin(MODEL, S0, 1.0)
-    assert keep.sum() >= 28, keep.sum()
     assert_same_walks(one, two, keep)
     assert len(set(one.steps[keep])) > 1
