@@ -191,6 +191,7 @@ def step(model, S, U=None, clock=None, push=None, alive=True, samples=0):
 
     first = _Between((q0, z0, zero), zero, (zero, swing_foot_x(body, q0)), (-clock, zero),
                      jnp.zeros((), int))
+    first = trees.tied(first, (S, ctrl, body, clock, push))  # one pass of jvp, vmap
     last, (t_end, parts) = jax.lax.scan(phase, first, jnp.arange(3))
     t3 = last.t
     info = StepInfo(

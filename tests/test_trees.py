@@ -1,0 +1,67 @@
+"""`simulation.trees.tied`: the identity in value and derivative, and a leaf that it ties to
+an input has a tangent under `jax.jvp` and a batch axis under `jax.vmap` (what lets JAX's
+loop transformations settle in one pass over a step's body)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.custom_batching import custom_vmap
+from jax.custom_derivatives import SymbolicZero
+
+from btslip_jax.simulation.trees import tied
+
+TREE = (jnp.asarray([0.0, np.nan, -np.inf, 2.5]), jnp.asarray(3), jnp.asarray(True))
+
+
+def test_values_unchanged():
+    like = (jnp.asarray([np.nan, 1.0]), 2.0, "a string", None)
+    for out in (tied(TREE, like), jax.jit(tied)(TREE, like[:2])):
+        np.testing.assert_array_equal(out[0], TREE[0])  # NaN and -inf kept
+        assert out[1].dtype == TREE[1].dtype and int(out[1]) == 3 and bool(out[2])
+    batched = jax.vmap(lambda l: tied(TREE, l)[0])(jnp.arange(3.0))
+    np.testing.assert_array_equal(batched, np.tile(TREE[0], (3, 1)))
+
+
+def test_identity_derivatives():
+    x, like = jnp.asarray([0.5, -2.0]), jnp.asarray([1.0, 7.0, 3.0])
+    Jx, Jl = jax.jacfwd(lambda x, l: tied(x, l) ** 2, argnums=(0, 1))(x, like)
+    np.testing.assert_array_equal(Jx, np.diag(2 * np.asarray(x)))
+    np.testing.assert_array_equal(Jl, np.zeros((2, 3)))
+    np.testing.assert_array_equal(jax.grad(lambda x, l: jnp.sum(tied(x, l) ** 3))(x, like),
+                                  3 * np.asarray(x) ** 2)
+
+
+def test_tied_leaf_has_a_tangent_and_a_batch_axis():
+    seen = {}
+
+    @jax.custom_jvp
+    def tangent_probe(x):
+        return x
+
+    def probe_jvp(primals, tangents):
+        seen["symbolic_zero"] = isinstance(tangents[0], SymbolicZero)
+        x = primals[0]
+        return x, jnp.zeros_like(x) if seen["symbolic_zero"] else tangents[0]
+
+    tangent_probe.defjvp(probe_jvp, symbolic_zeros=True)
+
+    @custom_vmap
+    def batch_probe(x):
+        return x
+
+    @batch_probe.def_vmap
+    def _(axis_size, in_batched, x):
+        seen["batched"] = in_batched[0]
+        return x, in_batched[0]
+
+    def f(l, tie):
+        zero = jnp.zeros(())  # a carry's start that depends on nothing
+        return tangent_probe(tied(zero, l) if tie else zero)
+
+    for tie in (False, True):
+        seen.update(symbolic_zero=True, batched=False)  # what a probe not called means
+        jax.jvp(lambda l, tie=tie: f(l, tie), (jnp.asarray(1.0),), (jnp.asarray(1.0),))
+        assert seen["symbolic_zero"] is not tie
+        jax.vmap(lambda l, tie=tie: batch_probe(tied(jnp.zeros(()), l) if tie
+                                                 else jnp.zeros(())) + l)(jnp.arange(3.0))
+        assert seen["batched"] is tie
