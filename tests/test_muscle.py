@@ -136,3 +136,22 @@ def test_stimulation_rounded_corners():
     # the slope goes continuously from 0 to G across the lower corner (u = 0.01 at F = 0)
     slope = jax.vmap(jax.grad(Ms.stimulation))(jnp.asarray([-50.0, 0.0, 50.0]))
     np.testing.assert_allclose(np.asarray(slope), [0.0, M.G / 2, M.G], atol=1e-6 * M.G)
+
+
+def test_clip_known_at_trace_time_equals_traced_zero():
+    """A stim_smooth of the Python float 0 (what the engine keeps, `engine.as_arrays`) traces
+    the clip alone; a traced 0 traces both forms and selects the clip: the same values and
+    slopes, corners included. as_arrays keeps that 0 and makes every other number an array."""
+    from btslip_jax import nmf
+    from btslip_jax.simulation.engine import as_arrays
+
+    F = jnp.asarray([-300.0, -16.0, 0.0, 10.0, 500.0, 1586.0, 1600.0, 5000.0])
+    traced_zero = eqx.tree_at(lambda m: m.stim_smooth, M, jnp.asarray(0.0))
+    for fn in (jax.vmap, lambda f: jax.vmap(jax.grad(f))):
+        np.testing.assert_array_equal(fn(M.stimulation)(F), fn(traced_zero.stimulation)(F))
+    model = as_arrays(nmf())
+    for m in (model.controller.RF, model.controller.HAM):
+        assert type(m.stim_smooth) is float and m.stim_smooth == 0.0
+        assert isinstance(m.G, jax.Array)
+    rounded = as_arrays(nmf(stim_smooth=1e-3)).controller.HAM.stim_smooth
+    assert isinstance(rounded, jax.Array) and float(rounded) == 1e-3

@@ -107,6 +107,8 @@ class Muscle(eqx.Module):
         """
         lo, hi = self.stim_min, 1.0
         u = self.STIM0 + self.G * F_leg
+        if isinstance(self.stim_smooth, float | int) and self.stim_smooth == 0:
+            return jnp.clip(u, lo, hi)  # known at trace time: no rounded branch to compute
         sigma = jnp.asarray(self.stim_smooth, float)
         sg = jnp.where(sigma > 0, sigma, 1.0)
         soft = lo + sg * (trig.softplus((u - lo) / sg) - trig.softplus((u - hi) / sg))

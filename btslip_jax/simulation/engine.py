@@ -38,6 +38,7 @@ from jax.sharding import Mesh, PartitionSpec
 
 from btslip_jax.constants import RULES, check_rule
 from btslip_jax.mechanics.model import Model, model_meta
+from btslip_jax.mechanics.muscle import Muscle
 from btslip_jax.simulation.device_loop import TAIL_SHRINK, Cells, run_device
 from btslip_jax.simulation.lane import Config, Solver
 from btslip_jax.simulation.step import default_clock
@@ -46,21 +47,27 @@ __all__ = ["Cells", "Params", "batch_fn", "make_params", "walk_cells"]
 
 
 class Params(eqx.Module):
-    """What a batch of walks shares: the model (every parameter a traced array; its static
-    solver settings at `Model`'s defaults, unread), the solver settings as traced scalars
-    (`lane.Solver`), the steps per walk, the stability reading (rule: index into RULES;
-    window: steps; target speed and band, m/s), and the static Config. Only the Config and
-    the model's kind decide the compilation: not its tolerances, phase time limit or step
-    budget."""
+    """What a batch of walks shares: the model (`model`: its parameters, traced arrays, in
+    `arrays`; the rest, static, in `form`: its structure, its static solver settings at
+    `Model`'s defaults, unread, and a Sat without smoothing, `as_arrays`), the solver
+    settings as traced scalars (`lane.Solver`), the steps per walk, the stability reading
+    (rule: index into RULES; window: steps; target speed and band, m/s), and the static
+    Config. Only the Config and the model's form decide the compilation: not its parameter
+    values, tolerances, phase time limit or step budget."""
 
-    model: eqx.Module
+    arrays: eqx.Module
     solver: Solver
     steps: jnp.ndarray
     rule: jnp.ndarray
     window: jnp.ndarray
     target: jnp.ndarray
     band: jnp.ndarray
+    form: eqx.Module = eqx.field(static=True)
     cfg: Config = eqx.field(static=True)
+
+    @property
+    def model(self):
+        return eqx.combine(self.arrays, self.form)
 
 
 LANES = 256
@@ -81,9 +88,10 @@ def make_params(model, *, steps=50, rule="settled", target_speed=None, band=0.05
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     target = model.speed if target_speed is None else float(target_speed)
     cfg = Config(lanes=int(lanes), event_slots=int(event_slots), refill_slots=int(refill_slots))
-    return Params(as_arrays(_without_solver(model)), Solver.of(model), jnp.asarray(int(steps)),
+    arrays, form = eqx.partition(as_arrays(_without_solver(model)), eqx.is_array)
+    return Params(arrays, Solver.of(model), jnp.asarray(int(steps)),
                   jnp.asarray(RULES.index(rule)), jnp.asarray(int(window)),
-                  jnp.asarray(target, float), jnp.asarray(band, float), cfg)
+                  jnp.asarray(target, float), jnp.asarray(band, float), form, cfg)
 
 
 def batch_fn(params: Params, batch):
@@ -101,14 +109,15 @@ def batch_fn(params: Params, batch):
         return run_device(params.model, params.cfg, params.solver, S0, clock0, *shared)
     mesh = Mesh(np.asarray(devices), ("cells",))
     spec = PartitionSpec("cells")
-    dyn, static = eqx.partition(params.model, eqx.is_array)
 
-    def local(dyn, solver, S0, clock0, *shared):
-        return run_device(eqx.combine(dyn, static), params.cfg, solver, S0, clock0, *shared)
+    def local(arrays, solver, S0, clock0, *shared):
+        return run_device(eqx.combine(arrays, params.form), params.cfg, solver, S0, clock0,
+                          *shared)
 
     cells = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(),) * 2 + (spec, spec) +
                           (PartitionSpec(),) * len(shared), out_specs=spec,
-                          check_vma=False)(dyn, params.solver, S0[deal], clock0[deal], *shared)
+                          check_vma=False)(params.arrays, params.solver, S0[deal], clock0[deal],
+                                           *shared)
     return jax.tree.map(lambda a: a[back], cells)
 
 
@@ -121,13 +130,23 @@ def _without_solver(model):
 
 def as_arrays(model):
     """The model with every Python number leaf a float64 array: parameter values are then
-    traced arguments of the compiled engine, not constants (one compilation for all values)."""
+    traced arguments of the compiled engine, not constants (one compilation for all values).
+    Except a muscle's `stim_smooth` of 0, which stays the Python float 0.0: it makes Sat the
+    paper's clip when the program is traced (`Muscle.stimulation`), so that no rounded branch
+    is computed and thrown away at every evaluation (nmF's sweeps about 1.2x faster,
+    docs/engine.md, "Sat's form at trace time"); a smoothing > 0 compiles its own program."""
     def conv(x):
+        if isinstance(x, Muscle):
+            out = jax.tree.map(conv, x)
+            sigma = x.stim_smooth
+            if not isinstance(sigma, jax.core.Tracer) and np.ndim(sigma) == 0 and sigma == 0:
+                out = eqx.tree_at(lambda m: m.stim_smooth, out, 0.0)
+            return out
         if isinstance(x, int | float) and not isinstance(x, bool):
             return jnp.asarray(x, float)
         return x
 
-    return jax.tree.map(conv, model)
+    return jax.tree.map(conv, model, is_leaf=lambda x: isinstance(x, Muscle))
 
 
 def check_states(S0, name="S0"):
