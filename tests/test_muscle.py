@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from btslip_jax.mechanics.controllers import HAM_PHI_REF, NMF
-from btslip_jax.mechanics.muscle import Muscle
+from btslip_jax.mechanics.muscle import Muscle, static_clips
 
 M = Muscle(phi_ref=3.291, G=0.624 / 2000.0)
 
@@ -139,9 +139,10 @@ def test_stimulation_rounded_corners():
 
 
 def test_clip_known_at_trace_time_equals_traced_zero():
-    """A stim_smooth of the Python float 0 (what the engine keeps, `engine.as_arrays`) traces
-    the clip alone; a traced 0 traces both forms and selects the clip: the same values and
-    slopes, corners included. as_arrays keeps that 0 and makes every other number an array."""
+    """A stim_smooth of a Python 0 (what `static_clips` makes of a concrete 0, for the engine
+    and `exported_jit`) traces the clip alone; a traced 0 traces both forms and selects the
+    clip: the same values and slopes, corners included. The engine's as_arrays keeps that 0
+    and makes every other number an array."""
     from btslip_jax import nmf
     from btslip_jax.simulation.engine import as_arrays
 
@@ -149,9 +150,13 @@ def test_clip_known_at_trace_time_equals_traced_zero():
     traced_zero = eqx.tree_at(lambda m: m.stim_smooth, M, jnp.asarray(0.0))
     for fn in (jax.vmap, lambda f: jax.vmap(jax.grad(f))):
         np.testing.assert_array_equal(fn(M.stimulation)(F), fn(traced_zero.stimulation)(F))
-    model = as_arrays(nmf())
-    for m in (model.controller.RF, model.controller.HAM):
-        assert type(m.stim_smooth) is float and m.stim_smooth == 0.0
-        assert isinstance(m.G, jax.Array)
+    for model in (as_arrays(nmf()), as_arrays(nmf(stim_smooth=0.0))):  # a float, an array
+        for m in (model.controller.RF, model.controller.HAM):
+            assert type(m.stim_smooth) is int and m.stim_smooth == 0
+            assert isinstance(m.G, jax.Array)
     rounded = as_arrays(nmf(stim_smooth=1e-3)).controller.HAM.stim_smooth
     assert isinstance(rounded, jax.Array) and float(rounded) == 1e-3
+    seen = []  # a traced 0 stays traced (and differentiable)
+    jax.jit(lambda s: seen.append(static_clips(eqx.tree_at(lambda m: m.stim_smooth, M, s))
+                                  .stim_smooth) or s)(0.0)
+    assert isinstance(seen[0], jax.core.Tracer)

@@ -6,7 +6,9 @@ Only the CE of each muscle-tendon unit is modelled (no tendon): the CE length is
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from btslip_jax.mechanics import trig
 from btslip_jax.mechanics.checks import check_choice, check_field
@@ -108,8 +110,23 @@ class Muscle(eqx.Module):
         lo, hi = self.stim_min, 1.0
         u = self.STIM0 + self.G * F_leg
         if isinstance(self.stim_smooth, float | int) and self.stim_smooth == 0:
-            return jnp.clip(u, lo, hi)  # known at trace time: no rounded branch to compute
+            return jnp.clip(u, lo, hi)  # known when traced (`static_clips`): the clip alone
         sigma = jnp.asarray(self.stim_smooth, float)
         sg = jnp.where(sigma > 0, sigma, 1.0)
         soft = lo + sg * (trig.softplus((u - lo) / sg) - trig.softplus((u - hi) / sg))
         return jnp.where(sigma > 0, soft, jnp.clip(u, lo, hi))
+
+
+def static_clips(tree):
+    """tree with the `stim_smooth` of each Muscle in it that is a concrete 0 (a number or a
+    0-d array) made the Python int 0, which the package's compiled entry points keep static
+    (`exported_jit` bakes ints in; the engine's `as_arrays` keeps them): Sat is then traced as
+    the clip alone (`Muscle.stimulation`), not as both forms and a select (docs/engine.md,
+    "Sat's form at trace time"). A smoothing > 0, or a traced one, stays as it is."""
+    def fix(x):
+        if isinstance(x, Muscle) and not isinstance(x.stim_smooth, jax.core.Tracer) and \
+                np.ndim(x.stim_smooth) == 0 and x.stim_smooth == 0:
+            return eqx.tree_at(lambda m: m.stim_smooth, x, 0)
+        return x
+
+    return jax.tree.map(fix, tree, is_leaf=lambda x: isinstance(x, Muscle))

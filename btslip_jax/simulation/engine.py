@@ -38,7 +38,7 @@ from jax.sharding import Mesh, PartitionSpec
 
 from btslip_jax.constants import RULES, check_rule
 from btslip_jax.mechanics.model import Model, model_meta
-from btslip_jax.mechanics.muscle import Muscle
+from btslip_jax.mechanics.muscle import static_clips
 from btslip_jax.simulation.device_loop import TAIL_SHRINK, Cells, run_device
 from btslip_jax.simulation.lane import Config, Solver
 from btslip_jax.simulation.step import default_clock
@@ -131,22 +131,15 @@ def _without_solver(model):
 def as_arrays(model):
     """The model with every Python number leaf a float64 array: parameter values are then
     traced arguments of the compiled engine, not constants (one compilation for all values).
-    Except a muscle's `stim_smooth` of 0, which stays the Python float 0.0: it makes Sat the
-    paper's clip when the program is traced (`Muscle.stimulation`), so that no rounded branch
-    is computed and thrown away at every evaluation (nmF's sweeps about 1.2x faster,
-    docs/engine.md, "Sat's form at trace time"); a smoothing > 0 compiles its own program."""
+    Except a Sat without smoothing (`muscle.static_clips`): it stays static, so that the
+    engine traces the clip alone (nmF's sweeps about 1.2x faster, docs/engine.md, "Sat's form
+    at trace time"); a smoothing > 0 compiles its own program."""
     def conv(x):
-        if isinstance(x, Muscle):
-            out = jax.tree.map(conv, x)
-            sigma = x.stim_smooth
-            if not isinstance(sigma, jax.core.Tracer) and np.ndim(sigma) == 0 and sigma == 0:
-                out = eqx.tree_at(lambda m: m.stim_smooth, out, 0.0)
-            return out
         if isinstance(x, int | float) and not isinstance(x, bool):
             return jnp.asarray(x, float)
         return x
 
-    return jax.tree.map(conv, model, is_leaf=lambda x: isinstance(x, Muscle))
+    return static_clips(jax.tree.map(conv, model))
 
 
 def check_states(S0, name="S0"):

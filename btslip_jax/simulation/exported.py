@@ -15,7 +15,8 @@ What is an input, what is baked in
     float fields), states, gains, tolerances. Everything else (ints such as a step count,
     strings such as a stability rule, bools, None, the classes and static fields of the
     modules) is baked in and part of the key, so one export serves every parameter value of
-    one model kind and call signature.
+    one model kind and call signature. One parameter value is baked in too: a muscle's
+    smoothing of 0 (`muscle.static_clips`), which makes Sat the clip alone when traced.
 
 Key
     `btslip_jax.cache.key` (the one key of every cache of the package: the package's code,
@@ -49,6 +50,7 @@ import jax
 import jax.numpy as jnp
 
 from btslip_jax import cache
+from btslip_jax.mechanics.muscle import static_clips
 
 ENV = "BTSLIP_EXPORT_DIR"
 
@@ -142,6 +144,7 @@ def exported_jit(fn):
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
+        args, kwargs = static_clips((args, kwargs))  # a Sat without smoothing: baked in
         dyn, static = eqx.partition((args, kwargs), _is_input)
         leaves, treedef = jax.tree.flatten(dyn)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
