@@ -8,10 +8,9 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from btslip_jax.mechanics import trig
-from btslip_jax.mechanics.checks import check_choice, check_field
+from btslip_jax.mechanics.checks import check_choice, check_field, concrete
 
 F_MAX = 2000.0
 """N: Table 3's maximum isometric force of RF and HAM (the unit of the reflex gains U)."""
@@ -124,8 +123,8 @@ def static_clips(tree):
     the clip alone (`Muscle.stimulation`), not as both forms and a select (docs/engine.md,
     "Sat's form at trace time"). A smoothing > 0, or a traced one, stays as it is."""
     def fix(x):
-        if isinstance(x, Muscle) and not isinstance(x.stim_smooth, jax.core.Tracer) and \
-                np.ndim(x.stim_smooth) == 0 and x.stim_smooth == 0:
+        sigma = concrete(x.stim_smooth) if isinstance(x, Muscle) else None
+        if sigma is not None and sigma.ndim == 0 and sigma == 0:
             return eqx.tree_at(lambda m: m.stim_smooth, x, 0)
         return x
 
