@@ -27,8 +27,9 @@ def test_identity_derivatives():
     Jx, Jl = jax.jacfwd(lambda x, l: tied(x, l) ** 2, argnums=(0, 1))(x, like)
     np.testing.assert_array_equal(Jx, np.diag(2 * np.asarray(x)))
     np.testing.assert_array_equal(Jl, np.zeros((2, 3)))
-    np.testing.assert_array_equal(jax.grad(lambda x, l: jnp.sum(tied(x, l) ** 3))(x, like),
-                                  3 * np.asarray(x) ** 2)
+    gx, gl = jax.grad(lambda x, l: jnp.sum(tied(x, l) ** 3), argnums=(0, 1))(x, like)
+    np.testing.assert_array_equal(gx, 3 * np.asarray(x) ** 2)
+    np.testing.assert_array_equal(gl, np.zeros(3))  # reverse mode through `like` too
 
 
 def test_tied_leaf_has_a_tangent_and_a_batch_axis():

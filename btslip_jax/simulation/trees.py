@@ -22,7 +22,9 @@ def tied(tree, like):
     `lax.while_loop` iterate their jvp and batching rules to a fixed point), and the body of
     a step is three diffrax solves, seconds of tracing each (docs/cli.md, "The first run").
     The selects that tie the leaves to `like` choose between equal values; XLA removes them,
-    and with them the sum that `like` enters by."""
+    and with them the sum that `like` enters by. The tangents are tied by adding zero times
+    `like`'s: linear, so that reverse mode can transpose it (a comparison of tangents
+    cannot be)."""
     leaves = [jnp.sum(x) for x in jax.tree.leaves(like) if eqx.is_inexact_array(x)]
     return _tied(tree, sum(leaves) if leaves else jnp.zeros(()))
 
@@ -37,6 +39,6 @@ def _tied(tree, ref):
 def _tied_jvp(primals, tangents):
     tree, ref = primals
     dtree, dref = tangents
-    same = dref == dref
+    zero = 0.0 * dref  # batched like the tangents, and linear in them (`jax.grad` transposes it)
     return _tied(tree, ref), jax.tree.map(
-        lambda d: d if d.dtype == jax.dtypes.float0 else jnp.where(same, d, d), dtree)
+        lambda d: d if d.dtype == jax.dtypes.float0 else d + zero.astype(d.dtype), dtree)
