@@ -1,6 +1,7 @@
 """`simulation.trees.tied`: the identity in value and derivative, and a leaf that it ties to
 an input has a tangent under `jax.jvp` and a batch axis under `jax.vmap` (what lets JAX's
-loop transformations settle in one pass over a step's body)."""
+loop transformations settle in one pass over a step's body). `trees.buffered`: fn's values
+and derivatives, computed in a loop that the compiled program keeps."""
 
 import jax
 import jax.numpy as jnp
@@ -8,7 +9,7 @@ import numpy as np
 from jax.custom_batching import custom_vmap
 from jax.custom_derivatives import SymbolicZero
 
-from btslip_jax.simulation.trees import tied
+from btslip_jax.simulation.trees import buffered, tied
 
 TREE = (jnp.asarray([0.0, np.nan, -np.inf, 2.5]), jnp.asarray(3), jnp.asarray(True))
 
@@ -66,3 +67,42 @@ def test_tied_leaf_has_a_tangent_and_a_batch_axis():
         jax.vmap(lambda l, tie=tie: batch_probe(tied(jnp.zeros(()), l) if tie
                                                  else jnp.zeros(())) + l)(jnp.arange(3.0))
         assert seen["batched"] is tie
+
+
+def _chain(x, c):
+    """A long elementwise chain with several outputs (as a muscle torque is)."""
+    y = jnp.exp(c["a"] * jnp.abs(x) ** 3) / (1.0 + x * x)
+    return y * c["b"], jnp.tanh(y) + c["n"]
+
+
+def test_buffered_values_and_derivatives_are_fns():
+    x = jnp.linspace(-1.5, 2.0, 7)
+    c = {"a": jnp.asarray(-0.7), "b": jnp.asarray(3.0), "n": 2}  # an int leaf stays static
+    g = buffered(_chain)
+    for out, ref in ((g(c["a"], x, c), _chain(x, c)),
+                     (jax.jit(lambda x, a: g(a, x, {**c, "a": a}))(x, c["a"]), _chain(x, c)),
+                     (jax.vmap(lambda xi: g(c["a"], xi, c))(x), _chain(x, c))):
+        np.testing.assert_allclose(out, ref, rtol=1e-15, atol=0)
+
+    def total(x, a, b):
+        return sum(jnp.sum(o) for o in g(a, x, {"a": a, "b": b, "n": 2}))
+
+    def plain(x, a, b):
+        return sum(jnp.sum(o) for o in _chain(x, {"a": a, "b": b, "n": 2}))
+
+    args = (x, c["a"], c["b"])
+    for d in (jax.grad, jax.jacfwd, jax.hessian):  # reverse, forward, both
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14),
+                     d(total, argnums=(0, 1, 2))(*args), d(plain, argnums=(0, 1, 2))(*args))
+
+
+def test_buffered_is_a_loop_in_the_compiled_program():
+    x = jnp.linspace(-1.5, 2.0, 256)
+    c = {"a": jnp.asarray(-0.7), "b": jnp.asarray(3.0), "n": 2}
+    hlo = {name: jax.jit(lambda x, a, f=f: f(x, {**c, "a": a})).lower(x, c["a"]).compile()
+           .as_text() for name, f in (("plain", _chain),
+                                      ("buffered", lambda x, c: buffered(_chain)(c["a"], x, c)))}
+    assert " while(" not in hlo["plain"]
+    assert " while(" in hlo["buffered"]  # XLA cannot count its one trip, so it stays
+    # with no traced float among its arguments it is fn itself
+    assert buffered(lambda v: v * 2.0)(1.0, 3.0) == 6.0

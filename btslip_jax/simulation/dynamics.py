@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from btslip_jax.mechanics import trig
 from btslip_jax.mechanics.body import BodyState
 from btslip_jax.mechanics.legs import grf, leg
+from btslip_jax.simulation.trees import buffered
 
 
 class Phase(NamedTuple):
@@ -28,13 +29,18 @@ class Phase(NamedTuple):
     td: tuple
 
 
+_torque = buffered(lambda ctrl, lg, z, t_stance: ctrl.torque(lg, z, t_stance))
+"""The controller's hip torque, computed once into a buffer (`trees.buffered`: nmF's
+muscles, eqs. 2.7-2.13, would otherwise cost several kernels per consumer)."""
+
+
 def forces(body, q, z, t, ph: Phase):
     """Both legs' kinematics, hip torques tau (N m) and GRFs ((Fx, Fy) per leg, N); swing
     legs exert nothing."""
     both = ph.contact[0] * ph.contact[1]
     legs = tuple(leg(body, q, ph.foot[i])._replace(leading=both * (ph.td[i] > ph.td[1 - i]))
                  for i in (0, 1))
-    tau = tuple(ph.contact[i] * ph.controller.torque(legs[i], z[i], t - ph.td[i])
+    tau = tuple(ph.contact[i] * _torque(body.m, ph.controller, legs[i], z[i], t - ph.td[i])
                 for i in (0, 1))
     f = tuple(grf(legs[i]._replace(F_s=ph.contact[i] * legs[i].F_s), tau[i]) for i in (0, 1))
     return legs, tau, f

@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from btslip_jax.simulation import trees
+
 SAFETY, FACTOR_MIN, FACTOR_MAX = 0.9, 0.2, 10.0  # diffrax.PIDController's defaults
 ERROR_ORDER = 5  # Tsit5's: diffrax's error_order
 
@@ -216,27 +218,19 @@ class _Weights(NamedTuple):
 
 def _step_weights(m, rates, h):
     """The `_Weights` of every leaf of rates (a pytree like z), computed once per distinct
-    rate (leaf object) and inside a loop of one trip that XLA cannot count (it depends on
-    the traced rates), so that they are buffers: XLA's CPU fusion would otherwise copy
-    their exponentials and series into every consumer, every neural component of every
+    rate (leaf object) into buffers (`trees.buffered`): XLA's CPU fusion would otherwise
+    copy their exponentials and series into every consumer, every neural component of every
     stage and substitution (docs/engine.md, "Exponential lags, kept": a quarter more
     instructions, and sweeps about 1.5x slower)."""
     distinct, back = _distinct(rates)
 
-    def weights(_, carry):
-        out = []
-        for r in distinct:
-            x = r * h
-            out.append(_Weights([lag_weights(m.lags.vinv[i - 1], float(m.c[i]), x)
-                                 for i in range(1, len(m.b))],
-                                lag_weights(m.lags.vinv[-1], 0.5, x),
-                                _correction(phis(-x, 5))))
-        return out
+    def weights(distinct, h):
+        return [_Weights([lag_weights(m.lags.vinv[i - 1], float(m.c[i]), r * h)
+                          for i in range(1, len(m.b))],
+                         lag_weights(m.lags.vinv[-1], 0.5, r * h),
+                         _correction(phis(-r * h, 5))) for r in distinct]
 
-    zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype),
-                         jax.eval_shape(lambda: weights(0, None)))
-    trips = jnp.where(jnp.any(jnp.isnan(distinct[0])), 2, 1)  # 1; its value is the same for 2
-    return back(jax.lax.fori_loop(0, trips, weights, zeros))
+    return back(trees.buffered(weights)(distinct[0], distinct, h))
 
 
 def _pick(W, part):

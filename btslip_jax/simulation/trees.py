@@ -1,6 +1,7 @@
 """Pytree selects: the one tree-wide `jnp.where` of the diffrax step, the engine's lanes and
-the samplers (a conditional reset, an accepted trial step, a failed phase), and `tied`, the
-selects that start a loop's carry batched and differentiated like the loop's inputs."""
+the samplers (a conditional reset, an accepted trial step, a failed phase), `tied`, the
+selects that start a loop's carry batched and differentiated like the loop's inputs, and
+`buffered`, a function whose results XLA must compute once, into buffers."""
 
 import equinox as eqx
 import jax
@@ -42,3 +43,43 @@ def _tied_jvp(primals, tangents):
     zero = 0.0 * dref  # batched like the tangents, and linear in them (`jax.grad` transposes it)
     return _tied(tree, ref), jax.tree.map(
         lambda d: d if d.dtype == jax.dtypes.float0 else d + zero.astype(d.dtype), dtree)
+
+
+def buffered(fn):
+    """fn as g(key, *args) = fn(*args), computed as the body of a loop of one trip that XLA
+    cannot count (the count depends on key), so that its results are buffers.
+
+    XLA's CPU fusion would otherwise split a long elementwise computation with several
+    consumers (nmF's muscle torque, eqs. 2.7-2.13) into many small kernels; each is a loop
+    over the batch whose launch costs more than a few lanes' arithmetic (docs/engine.md,
+    "Kernels, not arithmetic"). key: a scalar that `jax.vmap` does not batch (a model
+    parameter; a batched one makes the loop's count batched, which costs a reduction and
+    selects); when it is not traced, the first traced float of args; when there is none,
+    fn is called as it is. Derivatives (`jax.jvp`, `jax.grad`, any order) are fn's own,
+    unbuffered: a loop with a traced count has no reverse-mode rule. Arguments that are
+    not arrays stay static."""
+    def call(key, *args):
+        dyn, static = eqx.partition((key, args), eqx.is_array)
+        floats = [x for x in jax.tree.leaves(dyn) if eqx.is_inexact_array(x)]
+        if not floats:
+            return fn(*args)
+
+        def plain(dyn):
+            return fn(*eqx.combine(dyn, static)[1])
+
+        @jax.custom_jvp
+        def once(dyn):
+            k = dyn[0] if eqx.is_inexact_array(dyn[0]) else next(
+                x for x in jax.tree.leaves(dyn) if eqx.is_inexact_array(x))
+            trips = jnp.where(jnp.any(jnp.isnan(k)), 2, 1)  # 1; its value is the same for 2
+            zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype),
+                                 jax.eval_shape(plain, dyn))
+            return jax.lax.fori_loop(0, trips, lambda _, out: plain(dyn), zeros)
+
+        @once.defjvp
+        def _(primals, tangents):
+            return jax.jvp(plain, primals, tangents)
+
+        return once(dyn)
+
+    return call
