@@ -60,8 +60,7 @@ def buffered(fn):
     not arrays stay static."""
     def call(key, *args):
         dyn, static = eqx.partition((key, args), eqx.is_array)
-        floats = [x for x in jax.tree.leaves(dyn) if eqx.is_inexact_array(x)]
-        if not floats:
+        if _first_float(dyn) is None:
             return fn(*args)
 
         def plain(dyn):
@@ -69,9 +68,7 @@ def buffered(fn):
 
         @jax.custom_jvp
         def once(dyn):
-            k = dyn[0] if eqx.is_inexact_array(dyn[0]) else next(
-                x for x in jax.tree.leaves(dyn) if eqx.is_inexact_array(x))
-            trips = jnp.where(jnp.any(jnp.isnan(k)), 2, 1)  # 1; its value is the same for 2
+            trips = jnp.where(jnp.any(jnp.isnan(_first_float(dyn))), 2, 1)  # 1; the same for 2
             zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype),
                                  jax.eval_shape(plain, dyn))
             return jax.lax.fori_loop(0, trips, lambda _, out: plain(dyn), zeros)
@@ -83,3 +80,8 @@ def buffered(fn):
         return once(dyn)
 
     return call
+
+
+def _first_float(tree):
+    """The first traced or array float leaf of tree (key's own, when it is one), or None."""
+    return next((x for x in jax.tree.leaves(tree) if eqx.is_inexact_array(x)), None)
