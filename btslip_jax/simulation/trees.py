@@ -24,8 +24,9 @@ def tied(tree, like):
     a step is three diffrax solves, seconds of tracing each (docs/cli.md, "The first run").
     The selects that tie the leaves to `like` choose between equal values; XLA removes them,
     and with them the sum that `like` enters by. The tangents are tied by adding zero times
-    `like`'s: linear, so that reverse mode can transpose it (a comparison of tangents
-    cannot be)."""
+    the sum of `like`'s: linear, so that reverse mode can transpose it (a comparison of
+    tangents cannot be), but kept by XLA (0 x is not 0 for every float x), a few additions
+    per step's carry leaf and tangent."""
     leaves = [jnp.sum(x) for x in jax.tree.leaves(like) if eqx.is_inexact_array(x)]
     return _tied(tree, sum(leaves) if leaves else jnp.zeros(()))
 
