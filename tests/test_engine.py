@@ -149,6 +149,27 @@ def test_solver_settings_are_read():
         assert np.all(cells.steps == 0)
 
 
+def test_a_phase_starts_at_its_last_first_step():
+    """`Lane.h0` keeps, per phase, the size that the controller proposes after the phase's
+    first accepted step (h times its factor), and `start_size` starts a phase there once it
+    is known, else at the carried h."""
+    from btslip_jax.simulation import device_loop, lane
+
+    _, proto = device_loop._proto(MODEL, jnp.asarray(S_FMCH))
+    ln = proto._replace(phase=jnp.asarray(1), t=jnp.asarray(0.2), t_phase=jnp.asarray(0.2),
+                        h=jnp.asarray(4e-3), h0=(jnp.asarray(7e-3), jnp.asarray(0.0),
+                                                 jnp.asarray(5e-3)))
+    tr = lane.Trial(None, jnp.asarray(2e-3), None, jnp.asarray(1.5), None, None, None, None)
+    h0 = [float(h) for h in lane.first_sizes(ln, tr, jnp.asarray(True))]
+    assert h0 == pytest.approx([7e-3, 2e-3 * 1.5, 5e-3], rel=1e-15)
+    for later in (lane.first_sizes(ln, tr, jnp.asarray(False)),  # rejected
+                  lane.first_sizes(ln._replace(t=jnp.asarray(0.21)), tr, jnp.asarray(True))):
+        assert [float(h) for h in later] == [7e-3, 0.0, 5e-3]
+    assert float(lane.start_size(ln)) == 4e-3  # phase 1 not known yet: the carried h
+    for p, h in ((0, 7e-3), (2, 5e-3)):
+        assert float(lane.start_size(ln._replace(phase=jnp.asarray(p)))) == h
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="S0"):
         walk_cells(MODEL, np.zeros((3, 4)))

@@ -20,6 +20,7 @@ from btslip_jax.simulation.lane import (
     Lane,
     Solver,
     at_event,
+    first_sizes,
     stability,
     start_walk,
     step_gains,
@@ -168,6 +169,7 @@ def _advance(dev: Device, v):
         f=trees.where(acc, tr.att.f1, ln.f) if method.fsal else ln.f,
         t=jnp.where(acc, t1, ln.t), g=jnp.where(acc, tr.g1, ln.g),
         m=jnp.where(acc, tr.m1, ln.m), h=jnp.where(event, ln.h, tr.h * tr.factor),
+        h0=first_sizes(ln, tr, acc),
         tries=ln.tries + 1,
         cause=jnp.where(active & bad, Cause.solver,
                         jnp.where(timeout, Cause.timeout, ln.cause)),
@@ -281,7 +283,8 @@ def _proto(model, S):
     i0 = jnp.zeros((), int)
     f = jax.tree.map(jnp.zeros_like, (q, None if method.lags is not None else z))
     return method, Lane(
-        y=(q, z), f=f, t=zero, h=jnp.full_like(zero, 1e-3), phase=i0, t_phase=zero,
+        y=(q, z), f=f, t=zero, h=jnp.full_like(zero, 1e-3), h0=(zero,) * 3, phase=i0,
+        t_phase=zero,
         foot=(zero, zero), td=(zero, zero), U=U, g=zero, m=zero, n=i0, tries=i0, cause=i0,
         cell=i0, S=S, clock=zero, tr=verdict.Trackers(zero, i0, jnp.asarray(True)),
         trials=i0, accepted=i0, waits=i0)

@@ -68,18 +68,21 @@ class Lane(NamedTuple):
     """The state of one lane (all fields scalars or small tuples of scalars).
 
     y = (q, z) at time t (s since the section that began this step); f: f_E(t, y) (kept for
-    FSAL methods; dq alone, (dq, None), with `rk.Lags`); h: next step size (s); phase 0/1/2
-    and its start time t_phase; foot, td: feet x (m) and touchdown times (s) of legs a, b;
-    U: gains of this step; g, m: the phase's ending condition and the failure margin at
-    (t, y); n: steps walked; tries: solver steps in this phase; cause: `Cause` code; cell:
-    the start state's index (-1: idle); S: last section state; clock: the stance leg's clock
-    at S (s; `AbstractController`); tr: the stability rule's trackers (`verdict`); trials,
-    accepted, waits: where the work went."""
+    FSAL methods; dq alone, (dq, None), with `rk.Lags`); h: next step size (s); h0: per
+    phase, the step size that the controller proposed after the first accepted step of that
+    phase the last time the lane was in it (s; 0: not yet), where the phase starts next
+    time (`start_size`); phase 0/1/2 and its start time t_phase; foot, td: feet x (m) and
+    touchdown times (s) of legs a, b; U: gains of this step; g, m: the phase's ending
+    condition and the failure margin at (t, y); n: steps walked; tries: solver steps in this
+    phase; cause: `Cause` code; cell: the start state's index (-1: idle); S: last section
+    state; clock: the stance leg's clock at S (s; `AbstractController`); tr: the stability
+    rule's trackers (`verdict`); trials, accepted, waits: where the work went."""
 
     y: tuple
     f: tuple
     t: jnp.ndarray
     h: jnp.ndarray
+    h0: tuple
     phase: jnp.ndarray
     t_phase: jnp.ndarray
     foot: tuple
@@ -197,6 +200,24 @@ def trial(model, method, solver: Solver, ln: Lane) -> Trial:
     return Trial(att, h, accepted, factor, g1, m1, fired, failed)
 
 
+def first_sizes(ln: Lane, tr: Trial, accepted):
+    """`Lane.h0` after a trial step: the size the controller proposes after it (h times
+    its factor) for the lane's phase if it is the phase's first accepted step."""
+    first = accepted & (ln.t == ln.t_phase)
+    return tuple(jnp.where(first & (ln.phase == p), tr.h * tr.factor, h)
+                 for p, h in enumerate(ln.h0))
+
+
+def start_size(ln: Lane):
+    """The step size that a lane entering its phase starts with: the phase's `Lane.h0`,
+    once known, else h. A reset (a touchdown's new leg force, the section's new neural
+    states) starts a transient that the step before it did not see; its first step is about
+    the size it needed in the last walking step, which the controller would otherwise reach
+    after rejections (nmF: 3-4 at touchdown and at the section, docs/engine.md)."""
+    h0 = jnp.stack(ln.h0)[ln.phase]
+    return jnp.where(h0 > 0, h0, ln.h)
+
+
 def stability(steps, ln: Lane, rule, window, target, tol):
     """The verdict of rule (an index into RULES) for a lane that has finished, of a walk of
     `steps` steps (`verdict.verdict`, the rule of every path)."""
@@ -240,7 +261,7 @@ def at_event(model, method, steps, ln: Lane, tr: Trial, target, tol) -> Lane:
     section = section._replace(cause=jnp.where(walked.n < steps, section.cause, Cause.none))
 
     new = trees.where(p == SINGLE_A, down, trees.where(p == DOUBLE, takeoff, section))
-    new = _conditions(model, method, new)
+    new = _conditions(model, method, new._replace(h=start_size(new)))
     # a phase that failed keeps its last section (S, n) and reports the cause; a failure on
     # entering the next phase is reported from there
     failed = event_cause(by_fail, body, q, ph, p)
