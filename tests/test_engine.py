@@ -170,6 +170,25 @@ def test_a_phase_starts_at_its_last_first_step():
         assert float(lane.start_size(ln._replace(phase=jnp.asarray(p)))) == h
 
 
+def test_a_rejected_step_over_its_event_aims_past_it():
+    """`aim_past_event`: a rejected trial step that crossed its phase's ending condition
+    (g0 > 0 >= g1) ends the next one AIM_PAST past the secant estimate of the crossing, if
+    that is more than the controller's factor and below SAFETY; otherwise the factor."""
+    from btslip_jax.simulation import lane, rk
+
+    def aim(factor, g0, g1):
+        return float(lane.aim_past_event(jnp.asarray(factor), jnp.asarray(g0), jnp.asarray(g1)))
+
+    past = 0.5 * (1 + lane.AIM_PAST)
+    assert aim(0.2, 1.0, -1.0) == pytest.approx(past, rel=1e-15)
+    assert aim(0.2, 3.0, -3.0) == pytest.approx(past, rel=1e-15)
+    assert aim(0.7, 1.0, -1.0) == 0.7  # the controller asks for more
+    assert aim(0.2, 1.0, -0.04) == 0.2  # the estimate is beyond SAFETY: h must still shrink
+    assert 1 / 1.04 * (1 + lane.AIM_PAST) > rk.SAFETY
+    assert aim(0.2, 1.0, 0.5) == 0.2  # not crossed
+    assert aim(0.2, -1.0, -2.0) == 0.2
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="S0"):
         walk_cells(MODEL, np.zeros((3, 4)))

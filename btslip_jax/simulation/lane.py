@@ -184,6 +184,25 @@ class Trial(NamedTuple):
     failed: jnp.ndarray
 
 
+AIM_PAST = 0.05
+"""How far past the secant estimate of its event a rejected trial step that crossed it aims
+the next one, as a fraction of the estimate (`aim_past_event`)."""
+
+
+def aim_past_event(factor, g0, g1):
+    """The step-size factor after a rejected trial step, given the phase's ending condition
+    at its start (g0) and at its rejected end (g1): if the step crossed it, at least the
+    factor that ends the next step just past the crossing's secant estimate, where that is
+    below `rk.SAFETY` (so that a rejected step still shrinks). The dynamics beyond an event
+    are the old phase's, continued, and may have a kink there that the step's error sees
+    but the walk never reaches (nmF's Sat corner, eq. 2.16, in the trailing leg's stance
+    continued past its take-off): without this, such steps are rejected until one ends
+    before the kink (docs/engine.md, "Aimed at the event")."""
+    over = crossed(g0, g1)
+    aim = g0 / jnp.where(over, g0 - g1, 1.0) * (1.0 + AIM_PAST)
+    return jnp.where(over & (aim <= rk.SAFETY), jnp.maximum(factor, aim), factor)
+
+
 def trial(model, method, solver: Solver, ln: Lane) -> Trial:
     """One trial step of the lane, its acceptance and what it crossed."""
     ph = _phase_args(model, ln)
@@ -192,8 +211,9 @@ def trial(model, method, solver: Solver, ln: Lane) -> Trial:
     f0 = ln.f if method.fsal else f(ln.t, ln.y)
     att = rk.attempt(method, f, neural, ln.t, ln.y, f0, h, solver.rtol, solver.atol)
     accepted = att.err < 1.0
-    factor = rk.step_factor(att.err, accepted)
     g1 = primary(ln.phase, model.body, att.y1, ln.t + h, ph)
+    factor = rk.step_factor(att.err, accepted)
+    factor = jnp.where(accepted, factor, aim_past_event(factor, ln.g, g1))
     m1 = failure_margin(model.body, att.y1[0], ph, ln.phase)[0]
     fired = accepted & crossed(ln.g, g1)
     failed = accepted & crossed(ln.m, m1)
