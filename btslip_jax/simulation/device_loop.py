@@ -26,6 +26,7 @@ from btslip_jax.simulation.lane import (
     step_gains,
     trial,
 )
+from btslip_jax.simulation.phases import PHASES
 
 TAIL_SHRINK = 8
 """Once the queue is empty and at most lanes / TAIL_SHRINK walks are left, they are moved to a
@@ -283,7 +284,7 @@ def _proto(model, S):
     i0 = jnp.zeros((), int)
     f = jax.tree.map(jnp.zeros_like, (q, None if method.lags is not None else z))
     return method, Lane(
-        y=(q, z), f=f, t=zero, h=jnp.full_like(zero, 1e-3), h0=(zero,) * 3, phase=i0,
+        y=(q, z), f=f, t=zero, h=jnp.full_like(zero, 1e-3), h0=(zero,) * len(PHASES), phase=i0,
         t_phase=zero,
         foot=(zero, zero), td=(zero, zero), U=U, g=zero, m=zero, n=i0, tries=i0, cause=i0,
         cell=i0, S=S, clock=zero, tr=verdict.Trackers(zero, i0, jnp.asarray(True)),

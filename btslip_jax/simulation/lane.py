@@ -20,6 +20,7 @@ from btslip_jax.simulation.dynamics import (
 )
 from btslip_jax.simulation.phases import (
     DOUBLE,
+    PHASES,
     SINGLE_A,
     SINGLE_B,
     contact,
@@ -225,7 +226,7 @@ def first_sizes(ln: Lane, tr: Trial, accepted):
     its factor) for the lane's phase if it is the phase's first accepted step."""
     first = accepted & (ln.t == ln.t_phase)
     return tuple(jnp.where(first & (ln.phase == p), tr.h * tr.factor, h)
-                 for p, h in enumerate(ln.h0))
+                 for p, h in zip(PHASES, ln.h0, strict=True))
 
 
 def start_size(ln: Lane):

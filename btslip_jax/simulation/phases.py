@@ -37,6 +37,8 @@ from btslip_jax.simulation.dynamics import (
 
 SINGLE_A, DOUBLE, SINGLE_B = 0, 1, 2
 """The phase indices."""
+PHASES = (SINGLE_A, DOUBLE, SINGLE_B)
+"""The phases of a step, in order."""
 
 DOWNWARD = False
 """diffrax's `Event` direction of every condition here (False: a downward crossing)."""
