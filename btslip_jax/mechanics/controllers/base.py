@@ -72,8 +72,9 @@ class AbstractController(eqx.Module):
         return jax.tree.map(lambda _: -1, self.neural_rates())
 
     def neural_coupling(self, lg: Leg, z, contact):
-        """J = d g_i / d z_s (1/s) of each component i of one leg with a source s
-        (`neural_sources`), at the leg's state; read at those components only."""
+        """J = d g_i / d z_s (z_i's unit per z_s's, per second) of each component i of one leg
+        with a source s (`neural_sources`), at the leg's state; read at those components
+        only. By default zeros."""
         return jax.tree.map(jnp.zeros_like, z)
 
     def neural_rhs(self, lg: Leg, z, contact):
