@@ -203,6 +203,30 @@ def test_nmf_step_against_tight_reference(nmf_stance):
         assert err / 30 < float(a.err) < 30 * err, (h, err, float(a.err))
 
 
+def test_coupled_activations_error_estimate(nmf_stance, monkeypatch):
+    """nmF in stance, h = 4, 8 and 13 ms: the error estimate of each activation, which a
+    coupled one takes from its delay stage's forcing defect through J (its own forcing less
+    the coupling is constant in Sat's range), is within a factor 1.5 of its true error
+    against the tight reference (about 2 % off here; without that term it was 1e-18)."""
+    f, neural, y0, t0, reference = nmf_stance
+    seen = {}
+    norm = rk.error_norm
+
+    def capture(err, a, b, rtol, atol):
+        seen["err"] = err
+        return norm(err, a, b, rtol, atol)
+
+    monkeypatch.setattr(rk, "error_norm", capture)
+    for h in (0.004, 0.008, 0.013):
+        a = rk.attempt(rk.TSIT5_LAGS, f, neural, t0, y0, f(t0, y0), h, 1e-6, 1e-8)
+        ref = reference(t0, y0, t0 + h)
+        stance, est = a.y1[1][0], seen["err"][1][0]
+        for name in ("A_RF", "A_HAM"):
+            true = abs(float(getattr(stance, name)) - float(getattr(ref[1][0], name)))
+            ratio = abs(float(getattr(est, name))) / true
+            assert 1 / 1.5 < ratio < 1.5, (h, name, true, ratio)
+
+
 def test_neural_depth_substitutions_suffice():
     """A stage's lags are solved by `neural_depth` substitutions (lags + 1 for nmF, 3 lags
     here): two more change no digit of the step, one fewer does. Sat is rounded (stim_smooth

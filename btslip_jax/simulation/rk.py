@@ -304,11 +304,12 @@ def _flat(neural: Neural, z) -> _Flat:
 
 class _Weights(NamedTuple):
     """One leaf's weights for a step: per stage (`lag_weights` at its node, `pair_weights`
-    or None), those of the midpoint (the error estimate's dense output) and `_correction`."""
+    or None), those of the midpoint (the error estimate's dense output), and (`_correction`,
+    that of its source's correction through the coupling or None)."""
 
     stages: list
     mid: tuple
-    correction: jnp.ndarray
+    correction: tuple
 
 
 def _distinct(fl: _Flat):
@@ -339,7 +340,15 @@ def _step_weights(m, fl: _Flat, h):
         stages = [_node_weights(m.lags.vinv[i - 1], float(m.c[i]), h, distinct)
                   for i in range(1, len(m.b))]
         mid = _node_weights(m.lags.vinv[-1], 0.5, h, distinct)
-        return [_Weights([w[j] for w in stages], mid[j], _correction(phis(-r[0] * h, 5)))
+
+        def correction(lam, lam_s):
+            own = phis(-lam * h, 5)
+            if lam_s is None:
+                return _correction(own), None
+            u = -lam_s * h
+            return _correction(own), _correction(phi_pairs(u, -lam * h, phis(u, 5), own))
+
+        return [_Weights([w[j] for w in stages], mid[j], correction(*r))
                 for j, r in enumerate(distinct)]
 
     return back(trees.buffered(weights)(fl.lams[0], distinct, h))
@@ -369,8 +378,9 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
     tableau, leaf by leaf. The error of z: the forcing's defect d = r(t0 + h/2) - P(1/2) at
     the midpoint of the step's dense output (q by m's interpolation, z by the last stage's
     formula) times the effect on z1 of the quartic correction d 16 sigma^2 (1 - sigma)^2
-    that removes it (r the forcing less its coupling, `Coupling`; a source's own error is
-    its own component's). k is (the stage derivatives, `Hermite`)."""
+    that removes it (r the forcing less its coupling, `Coupling`; a coupled component adds
+    the effect of its source's correction through J, the same quartic through both lags).
+    k is (the stage derivatives, `Hermite`)."""
     q0, z0 = y0
     fl = _flat(neural, z0)
     zs = fl.tree.flatten_up_to(z0)
@@ -401,8 +411,10 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
     q1 = _combine(q0, h, m.b, [k[0] for k in ks])
     z_mid, P_mid = _lag_dense(m, fl, hermite, [w.mid for w in W], zs, h, 0.5)
     q_mid = _weighted(q0, h, m.dense(0.5), [k[0] for k in ks])
-    r_mid = [d[0] for d in data(t + h / 2, q_mid, z_mid)]
-    err_z = [16 * h * (r - P) * w.correction for r, P, w in zip(r_mid, P_mid, W, strict=True)]
+    defect = [d[0] - P for d, P in zip(data(t + h / 2, q_mid, z_mid), P_mid, strict=True)]
+    err_z = [16 * h * (d * w.correction[0] + (0.0 if s < 0 else
+                                              h * J[l] * defect[s] * w.correction[1]))
+             for l, (d, w, s) in enumerate(zip(defect, W, fl.sources, strict=True))]
     if neural.live is not None:
         err_z = [w * e for e, w in zip(err_z, fl.tree.flatten_up_to(neural.live), strict=True)]
     err = (_combine(jax.tree.map(jnp.zeros_like, q0), h, m.b_err, [k[0] for k in ks]),
@@ -413,7 +425,8 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
 
 def _correction(ph):
     """The effect on z1 of the forcing 16 sigma^2 (1 - sigma)^2 (in units of h d), from
-    phi_3..phi_5 of -lam h."""
+    phi_3..phi_5 of -lam h (`phis`); with their divided differences (`phi_pairs`), its effect
+    through a coupling (in units of h^2 J d)."""
     return 2 * ph[3] - 12 * ph[4] + 24 * ph[5]
 
 
