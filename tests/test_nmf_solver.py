@@ -31,6 +31,29 @@ def test_phis_equal_quadrature():
         np.testing.assert_allclose(got[k], want, rtol=1e-11)
 
 
+def test_phi_pairs_equal_quadrature():
+    """phi_k[u, v] = int_0^1 phi_k'(v + s (u - v)) ds, phi_k'(z) = int_0^1 (1 - s) e^(z (1 -
+    s)) s^(k-1) / (k-1)! ds, for equal, near and distinct nodes on both sides of PHI_SERIES."""
+    from math import factorial
+
+    def dphi(z, k):
+        if k == 0:
+            return np.exp(z)
+        return quad(lambda s: (1 - s) * np.exp(z * (1 - s)) * s ** (k - 1) / factorial(k - 1),
+                    0, 1, epsabs=0, epsrel=1e-13, limit=200)[0]
+
+    pairs = [(0.0, 0.0), (-0.3, -0.3), (-0.5, -0.2), (-0.99, -1.01), (-1.0, -1.0), (-2.0, -2.0),
+             (-3.0, -0.5), (-0.1, -5.0), (-20.0, -20.0), (-20.0, -19.9), (-200.0, -3.0),
+             (-1e-3, -2e-3), (-1.001, 0.0)]
+    for u, v in pairs:
+        uu, vv = jnp.asarray(u), jnp.asarray(v)
+        got = rk.phi_pairs(uu, vv, rk.phis(uu, 5), rk.phis(vv, 5))
+        for k in range(6):
+            want = quad(lambda s, k=k, u=u, v=v: dphi(v + s * (u - v), k), 0, 1, epsabs=0,
+                        epsrel=1e-12, limit=200)[0]
+            np.testing.assert_allclose(float(got[k]), want, rtol=1e-11, err_msg=(u, v, k))
+
+
 def _lag_problem(eps):
     """q' = -q, eps z' = q - z: z = (e^-t - e^(-t/eps)) / (1 - eps) from q = 1, z = 0; its
     `rk.Neural`: rate 1 / eps, forcing q / eps and its rate -q / eps."""
@@ -128,6 +151,31 @@ def test_nmf_step_against_tight_reference(nmf_stance):
         err = np.max(np.abs(got - ref) / scale)
         assert err < bound, (h, err)
         assert err / 30 < float(a.err) < 30 * err, (h, err, float(a.err))
+
+
+def test_lags_error_estimate_per_component(nmf_stance, monkeypatch):
+    """nmF in stance, h = 4, 8 and 13 ms: the error estimate of the stance leg's delayed force
+    and of each activation is within a factor 1.5 of its true error against the tight
+    reference. An activation's estimate carries its source's defect through Sat (its own
+    forcing's defect alone was 3-11 times below its true error here, docs/engine.md)."""
+    f, neural, y0, t0, reference = nmf_stance
+    seen = {}
+    norm = rk.error_norm
+
+    def capture(err, a, b, rtol, atol):
+        seen["err"] = err
+        return norm(err, a, b, rtol, atol)
+
+    monkeypatch.setattr(rk, "error_norm", capture)
+    for h in (0.004, 0.008, 0.013):
+        a = rk.attempt(rk.TSIT5_LAGS, f, neural, t0, y0, f(t0, y0), h, 1e-6, 1e-8)
+        ref = reference(t0, y0, t0 + h)[1][0]
+        got, est = a.y1[1][0], seen["err"][1][0]
+        for name in ("F_d", "A_RF", "A_HAM"):
+            true = abs(float(np.ravel(getattr(got, name))[0])
+                       - float(np.ravel(getattr(ref, name))[0]))
+            ratio = abs(float(np.ravel(getattr(est, name))[0])) / true
+            assert 1 / 1.5 < ratio < 1.5, (h, name, true, ratio)
 
 
 def test_neural_depth_substitutions_suffice():

@@ -100,6 +100,47 @@ def phis(z, K):
     return [jnp.where(small, a, b) for a, b in zip(down, up, strict=True)]
 
 
+def phi_pairs(u, v, Pu, Pv):
+    """[phi_0[u, v], ..., phi_K[u, v]] for u, v <= 0 from Pu, Pv = `phis`(u, K), `phis`(v,
+    K): the divided differences (phi_k(u) - phi_k(v)) / (u - v), phi_k'(u) at u = v. With p
+    = max(u, v), q = min(u, v) (|q| >= |p|): phi_k[u, v] = phi_(k+1)(p) + q phi_(k+1)[u, v].
+    For |q| >= PHI_SERIES that recurrence upward from phi_0[u, v] = e^p phi_1(q - p)
+    (`_phi_1`); below, phi_K[u, v] = sum_(n>=1) h_(n-1)(p, q) / (n + K)! (h_n = sum_j p^j
+    q^(n-j), the complete homogeneous polynomial; PHI_TERMS terms, the first left out below
+    3e-17), then the recurrence downward (as `phis`)."""
+    K = len(Pu) - 1
+    first = u >= v
+    p, q = jnp.where(first, u, v), jnp.where(first, v, u)
+    P = [jnp.where(first, a, b) for a, b in zip(Pu, Pv, strict=True)]
+    small = q > -PHI_SERIES
+    ps, qs = jnp.where(small, p, 0.0), jnp.where(small, q, 0.0)
+    hn, qn = jnp.ones_like(ps), jnp.ones_like(qs)
+    total = jnp.zeros_like(ps)
+    for n in range(1, PHI_TERMS + 1):
+        total = total + hn * (1.0 / math.factorial(n + K))
+        qn = qn * qs
+        hn = ps * hn + qn
+    down = [total]
+    for k in range(K - 1, -1, -1):
+        down.insert(0, P[k + 1] + qs * down[0])
+    inv = 1.0 / jnp.where(small, -1.0, q)
+    up = [P[0] * _phi_1(q - p)]
+    for k in range(K):
+        up.append((up[-1] - P[k + 1]) * inv)
+    return [jnp.where(small, a, b) for a, b in zip(down, up, strict=True)]
+
+
+PHI_1_SERIES = 1e-4
+"""|d| below which `_phi_1` sums its Taylor series (4 terms: the first left out below 1e-18)."""
+
+
+def _phi_1(d):
+    """phi_1(d) = (e^d - 1) / d by expm1 (one vectorized call), its series near 0."""
+    small = jnp.abs(d) < PHI_1_SERIES
+    ds = jnp.where(small, 1.0, d)
+    return jnp.where(small, 1.0 + d * (0.5 + d * (1.0 / 6.0 + d / 24.0)), jnp.expm1(ds) / ds)
+
+
 class Lags(NamedTuple):
     """Exponential stages for neural states z' = g - lam z with constant rates lam >= 0 and
     a forcing g that depends on the body state and on the components before it (in leaf
@@ -209,11 +250,14 @@ def _per_rate(fn, rates):
 
 class _Weights(NamedTuple):
     """One rate's weights for a step: per stage `lag_weights` at its node, those of the
-    midpoint (the error estimate's dense output) and `_correction`."""
+    midpoint (the error estimate's dense output), `_correction`, and per distinct rate (in
+    `_distinct`'s order) the correction of a source of that rate through this lag
+    (`_correction` of their `phi_pairs`)."""
 
     stages: list
     mid: tuple
     correction: jnp.ndarray
+    through: list
 
 
 def _step_weights(m, rates, h):
@@ -225,10 +269,13 @@ def _step_weights(m, rates, h):
     distinct, back = _distinct(rates)
 
     def weights(distinct, h):
+        ph = [phis(-r * h, 5) for r in distinct]
         return [_Weights([lag_weights(m.lags.vinv[i - 1], float(m.c[i]), r * h)
                           for i in range(1, len(m.b))],
-                         lag_weights(m.lags.vinv[-1], 0.5, r * h),
-                         _correction(phis(-r * h, 5))) for r in distinct]
+                         lag_weights(m.lags.vinv[-1], 0.5, r * h), _correction(p),
+                         [_correction(phi_pairs(-s * h, -r * h, ps, p))
+                          for s, ps in zip(distinct, ph, strict=True)])
+                for r, p in zip(distinct, ph, strict=True)]
 
     return back(trees.buffered(weights)(distinct[0], distinct, h))
 
@@ -243,7 +290,9 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
     tableau, leaf by leaf. The error of z: the forcing's defect d = g(t0 + h/2) - P(1/2) at
     the midpoint of the step's dense output (q by m's interpolation, z by the last stage's
     formula) times the effect on z1 of the quartic correction d 16 sigma^2 (1 - sigma)^2
-    that removes it. k is (the stage derivatives, the Hermite data of the last stage's
+    that removes it, plus the effect of its sources' corrections carried through the forcing
+    (dg/dz_s d_s, the same quartic through both lags; a chain's farther sources are left
+    out). k is (the stage derivatives, the Hermite data of the last stage's
     forcing polynomial: g(0), h g'(0), g(1), h g'(1), pytrees like z)."""
     q0, z0 = y0
 
@@ -270,9 +319,14 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
     q1 = _combine(q0, h, m.b, [k[0] for k in ks])
     z_mid, P_mid = _lag_dense(m, hermite, _pick(W, lambda w: w.mid), z0, h, 0.5)
     q_mid = _weighted(q0, h, m.dense(0.5), [k[0] for k in ks])
-    g_mid = neural.forcing(t + h / 2, q_mid, z_mid)[0]
-    err_z = jax.tree.map(lambda g, P, e: 16 * h * (g - P) * e, g_mid, P_mid,
-                         _pick(W, lambda w: w.correction))
+    g_mid, dg = jax.linearize(lambda Z: neural.forcing(t + h / 2, q_mid, Z)[0], z_mid)
+    defect = jax.tree.map(jnp.subtract, g_mid, P_mid)
+    # each source's defect carried through the forcing: one direction per distinct rate
+    distinct, _ = _distinct(neural.rates)
+    carried = [dg(jax.tree.map(lambda d, r, s=s: d if r is s else jnp.zeros_like(d), defect,
+                               neural.rates)) for s in distinct]
+    err_z = jax.tree.map(lambda d, w, *c: 16 * h * (d * w.correction + h * sum(
+        ci * wi for ci, wi in zip(c, w.through, strict=True))), defect, W, *carried)
     if neural.live is not None:
         err_z = jax.tree.map(lambda e, w: w * e, err_z, neural.live)
     err = (_combine(jax.tree.map(jnp.zeros_like, q0), h, m.b_err, [k[0] for k in ks]), err_z)
