@@ -104,6 +104,45 @@ def test_neural_rates_and_forcing_are_the_lag_equations(lags):
     assert np.all(np.triu(J) == 0.0) and np.any(J != 0.0), J
 
 
+@pytest.mark.parametrize("lags", [1, 3])
+def test_coupling_is_the_forcings_slope_in_its_source(lags):
+    """`neural_coupling` J of each activation is d g_A / d F_d of its source
+    (`neural_sources`: the delay's last stage; the stages have none) by central differences
+    of the forcing, in Sat's range, below and above it (the clip, and rounded corners)."""
+    from btslip_jax.mechanics.legs import Leg
+
+    lg = Leg(*(jnp.asarray(v) for v in (0.0, 0.95, 0.95, 1500.0, np.pi / 2, np.pi, 0.0)))
+    for smooth in (0, 0.05):
+        c = NMF(lags=lags, T=0.002, dP=0.003)
+        c = eqx.tree_at(lambda c: (c.RF.stim_smooth, c.HAM.stim_smooth), c, (smooth, smooth))
+        last = lags - 1
+        assert jax.tree.leaves(c.neural_sources()) == [-1] * lags + [last, last]
+        for F in (-100.0, 300.0, 1500.0, 2500.0, 4000.0):  # HAM's Sat: 1 above 2115 N
+            z = c.state_from_leaves([jnp.asarray(v) for v in (*[F] * lags, 0.3, 0.4)])
+            J = jax.tree.leaves(c.neural_coupling(lg, z, 1.0))
+            d = 1e-3
+
+            def g(v, z=z, c=c):
+                return jax.tree.leaves(c.neural_forcing(
+                    lg, z._replace(F_d=z.F_d[:-1] + (jnp.asarray(v),)), 1.0))
+
+            fd = [(a - b) / (2 * d) for a, b in zip(g(F + d), g(F - d), strict=True)]
+            np.testing.assert_allclose(J[lags:], fd[lags:], rtol=1e-6, atol=1e-9)
+            assert all(float(j) == 0.0 for j in J[:lags])
+
+
+def test_stimulation_slope_at_the_corners():
+    """At Sat's corners the clip's slope is the one on the side of rising stimulation: G at
+    stim_min (where a touchdown starts, F_d = 0), 0 at 1."""
+    top = (1.0 - M.STIM0) / M.G
+    assert float(M.stimulation_slope(0.0)) == M.G
+    assert float(M.stimulation_slope(top)) == 0.0
+    assert float(M.stimulation_slope(-1.0)) == 0.0
+    for F in (0.0, top):
+        up = (float(M.stimulation(F + 1e-3)) - float(M.stimulation(F))) / 1e-3
+        np.testing.assert_allclose(float(M.stimulation_slope(F)), up, rtol=1e-6)
+
+
 @eqx.filter_jit
 def _force_grad_fv(m, A, phi_h, phid_h):
     """F, dF/d(phi_h, phid_h) and f_v at one point (compiled once per muscle: 300 examples)."""

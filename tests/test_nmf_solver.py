@@ -54,6 +54,56 @@ def test_phi_pairs_equal_quadrature():
             np.testing.assert_allclose(float(got[k]), want, rtol=1e-11, err_msg=(u, v, k))
 
 
+def _coupled_problem(a, b, J, coupled=True):
+    """q' = -q, z1' = a (q - z1), z2' = J z1 - b z2 (linear: y(t) = expm(M t) y0, an exact
+    reference), with z2 coupled to its source z1 (`rk.Coupling`) or its forcing J z1
+    interpolated."""
+    from scipy.linalg import expm
+
+    M = np.array([[-1.0, 0, 0], [a, -a, 0], [0, J, -b]])
+
+    def f(t, y):
+        return (-y[0], None)
+
+    def forcing(t, q, z):
+        return (a * q, J * z[0]), (-a * q, J * a * (q - z[0]))
+
+    cp = rk.Coupling((-1, 0), lambda t, q, z: (jnp.zeros(()), jnp.asarray(J)))
+    neural = rk.Neural(rates=(a, b), forcing=forcing, depth=2,
+                       coupling=cp if coupled else None)
+
+    def exact(t, y0):
+        return expm(M * t) @ np.asarray(y0)
+
+    return f, neural, exact
+
+
+@pytest.mark.parametrize("b", [1000.0, 300.0])
+def test_coupled_lag_follows_its_sources_transient(b):
+    """A touchdown in small: z1 starts at rest behind a unit input (a 1 ms lag, transient
+    e^(-t / 1 ms)) and z2 lags z1 (rate b: equal to z1's, and distinct). Coupled, one step of
+    h = 5..40 ms puts z2 within 1e-8 of the exact solution (1.2e-9 at most: the transient
+    integrated exactly; what is left is the cubic Hermite forcing of z1's lag) and is
+    accepted; interpolated, the cubic cannot follow the transient, z2 is off by more than
+    1e-3 (4e-2 at least) and the step is rejected."""
+    a, J = 1000.0, 800.0
+    y0 = (jnp.asarray(1.0), (jnp.asarray(0.0), jnp.asarray(0.0)))
+    for coupled in (True, False):
+        f, neural, exact = _coupled_problem(a, b, J, coupled)
+        for h in (0.005, 0.01, 0.04):
+            att = rk.attempt(rk.TSIT5_LAGS, f, neural, 0.0, y0, f(0.0, y0), h, 1e-6, 1e-8)
+            want = exact(h, [1.0, 0.0, 0.0])
+            err = abs(float(att.y1[1][1]) - want[2]) / abs(want[2])
+            assert (float(att.err) < 1.0) == coupled, (h, float(att.err))
+            if coupled:
+                assert err < 1e-8, (h, err)
+                mid = rk.dense(rk.TSIT5_LAGS, y0, att.k, h, 0.5, neural)
+                np.testing.assert_allclose(float(mid[1][1]), exact(h / 2, [1.0, 0, 0])[2],
+                                           rtol=1e-8)
+            else:
+                assert err > 1e-3, (h, err)
+
+
 def _lag_problem(eps):
     """q' = -q, eps z' = q - z: z = (e^-t - e^(-t/eps)) / (1 - eps) from q = 1, z = 0; its
     `rk.Neural`: rate 1 / eps, forcing q / eps and its rate -q / eps."""
@@ -98,10 +148,10 @@ def test_dense_output_ends_and_middle():
     h = 0.01
     a = rk.attempt(rk.TSIT5_LAGS, f, neural, 0.1, y0, f(0.1, y0), h, 1e-6, 1e-8)
     for theta, want in ((0.0, y0), (1.0, a.y1)):
-        got = rk.dense(rk.TSIT5_LAGS, y0, a.k, h, theta, neural.rates)
+        got = rk.dense(rk.TSIT5_LAGS, y0, a.k, h, theta, neural)
         for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
             np.testing.assert_allclose(g, w, rtol=1e-13, atol=1e-15)
-    mid = rk.dense(rk.TSIT5_LAGS, y0, a.k, h, 0.5, neural.rates)
+    mid = rk.dense(rk.TSIT5_LAGS, y0, a.k, h, 0.5, neural)
     np.testing.assert_allclose(mid[1], exact(0.1 + h / 2)[1], rtol=1e-9)
 
 
@@ -180,8 +230,11 @@ def test_lags_error_estimate_per_component(nmf_stance, monkeypatch):
 
 def test_neural_depth_substitutions_suffice():
     """A stage's lags are solved by `neural_depth` substitutions (lags + 1 for nmF, 3 lags
-    here): two more change no digit of the step, one fewer does."""
-    model = bj.nmf(lags=3, dP=0.006)
+    here): two more change no digit of the step, one fewer does. Sat is rounded (stim_smooth
+    0.3), so that the activations' forcing less its coupling to the last delay stage
+    (`rk.Coupling`) depends on that stage; in the clip's linear range it does not, and lags
+    substitutions would do."""
+    model = bj.nmf(lags=3, dP=0.006, stim_smooth=0.3)
     q, z = start_of_step(model.body, model.controller, jnp.asarray(S_SEED))
     zero = jnp.zeros(())
     ph = Phase(model.controller, (zero, swing_foot_x(model.body, q)), contact(SINGLE_A),
@@ -199,21 +252,24 @@ def test_neural_depth_substitutions_suffice():
 
     exact = z1(4)
     np.testing.assert_array_equal(z1(6), exact)
-    assert np.max(np.abs(z1(3) - exact)) > 1e-9 * np.max(np.abs(exact))
+    # relative per component: the activations (about 0.25) are 300 times smaller than F_d
+    assert np.max(np.abs(z1(3) - exact) / np.maximum(np.abs(exact), 1e-3)) > 1e-9
 
 
 def test_swing_leg_lags_do_not_limit_the_step():
     """The lags of a leg that has taken off drive no torque and the next section resets them,
     so their error does not count (`rk.Neural.live`): after take-off (phase 2, leg a in
-    swing) with leg a decaying from 300 N of delayed force, the step's error equals that of
+    swing) with leg a decaying from 2500 N of delayed force, the step's error equals that of
     the same step with leg a at rest, where its lags are exact; counted, the transient's
-    error would reject the step. The step itself is unchanged. Before touchdown (phase 0)
+    error would reject the step (HAM's stimulation falls through Sat's upper corner, a kink
+    in its forcing; a transient within Sat's range its coupling integrates exactly,
+    `rk.Coupling`). The step itself is unchanged. Before touchdown (phase 0)
     the swing leg b's lags are what its stance starts from: their error counts."""
     model = bj.nmf()
     ctrl = model.controller
     q, (stance, swing) = start_of_step(model.body, ctrl, jnp.asarray(S_SEED))
     zero = jnp.zeros(())
-    F = jnp.asarray(300.0)
+    F = jnp.asarray(2500.0)
     decaying = swing._replace(F_d=(F,), A_RF=ctrl.RF.stimulation(F),
                               A_HAM=ctrl.HAM.stimulation(F))
 

@@ -115,6 +115,20 @@ class Muscle(eqx.Module):
         soft = lo + sg * (trig.softplus((u - lo) / sg) - trig.softplus((u - hi) / sg))
         return jnp.where(sigma > 0, soft, jnp.clip(u, lo, hi))
 
+    def stimulation_slope(self, F_leg):
+        """d Sat(STIM0 + G F_leg) / d F_leg (1/N): G inside the clip's range, its corners
+        taken on the side of rising stimulation (G at stim_min, 0 at 1), 0 outside; with
+        `stim_smooth` > 0 the rounded form's derivative."""
+        lo, hi = self.stim_min, 1.0
+        u = self.STIM0 + self.G * F_leg
+        clip = jnp.where((u >= lo) & (u < hi), self.G, 0.0)
+        if isinstance(self.stim_smooth, float | int) and self.stim_smooth == 0:
+            return clip
+        sigma = jnp.asarray(self.stim_smooth, float)
+        sg = jnp.where(sigma > 0, sigma, 1.0)
+        soft = self.G * (jax.nn.sigmoid((u - lo) / sg) - jax.nn.sigmoid((u - hi) / sg))
+        return jnp.where(sigma > 0, soft, clip)
+
 
 def static_clips(tree):
     """tree with the `stim_smooth` of each Muscle in it that is a concrete 0 (a number or a

@@ -22,7 +22,9 @@ path). The design, and why:
   runs its own loop, with no collective inside it. On CPU, `devices.use_all_cores` (called by
   the CLI and the benchmarks) makes one device per core.
 * **The stiff neural lags exactly.** nmF's 1 ms lags take exponential stages (`rk.Lags`),
-  exact for a cubic forcing, so their stiffness does not set the step size.
+  exact for a cubic forcing, so their stiffness does not set the step size; the activations
+  integrate their linear dependence on the delayed force with it (`rk.Coupling`), so its
+  transients do not either.
 
 Every lane's result depends on its own start state only (not on the batch, the lane count or
 the device count): identical verdicts, steps and causes on any number of devices.

@@ -131,7 +131,25 @@ def _field(model, method, ph: Phase):
     # leg a's lags after its take-off drive nothing (no torque) and the next section resets
     # them; leg b's, in swing before its touchdown, are what its stance starts from
     live = (jax.tree.map(lambda _: ph.contact[0], rates), jax.tree.map(lambda _: 1.0, rates))
-    return f, rk.Neural((rates, rates), forcing, ctrl.neural_depth(), live)
+    return f, rk.Neural((rates, rates), forcing, ctrl.neural_depth(), live,
+                        _coupling(model, ph))
+
+
+def _coupling(model, ph: Phase):
+    """The `rk.Coupling` of both legs' neural states (`neural_sources`, `neural_coupling`
+    of the controller), or None where no component has a source."""
+    ctrl = ph.controller
+    per_leg = jax.tree.leaves(ctrl.neural_sources())
+    if all(s < 0 for s in per_leg):
+        return None
+    n = len(per_leg)
+
+    def slopes(t, q, z):
+        return tuple(ctrl.neural_coupling(leg(model.body, q, ph.foot[i]), z[i], ph.contact[i])
+                     for i in (0, 1))
+
+    return rk.Coupling(tuple(per_leg) + tuple(s + n if s >= 0 else -1 for s in per_leg),
+                       slopes)
 
 
 def _conditions(model, method, ln: Lane) -> Lane:
@@ -253,10 +271,10 @@ def at_event(model, method, steps, ln: Lane, tr: Trial, target, tol) -> Lane:
     att, h, p = tr.att, tr.h, ln.phase
     by_fail = ~tr.fired  # only the failure margin crossed: locate that
 
-    rates = _field(model, method, ph)[1].rates
+    neural = _field(model, method, ph)[1]
 
     def cond(theta):
-        y = rk.dense(method, ln.y, att.k, h, theta, rates)
+        y = rk.dense(method, ln.y, att.k, h, theta, neural)
         g = primary(p, body, y, ln.t + theta * h, ph)
         return jnp.where(by_fail, failure_margin(body, y[0], ph, p)[0], g)
 
@@ -266,7 +284,7 @@ def at_event(model, method, steps, ln: Lane, tr: Trial, target, tol) -> Lane:
     values = values.at[0].set(jnp.where(by_fail, ln.m, ln.g))
     values = values.at[-1].set(jnp.where(by_fail, tr.m1, tr.g1))
     theta = interpolant_root(values, jnp.asarray(x), jnp.asarray(w))
-    y = rk.dense(method, ln.y, att.k, h, theta, rates)
+    y = rk.dense(method, ln.y, att.k, h, theta, neural)
     t = ln.t + theta * h
     q = y[0]
     at = ln._replace(y=y, t=t, t_phase=t, tries=jnp.zeros_like(ln.tries))

@@ -5,8 +5,11 @@ Tsit5's explicit stages (diffrax's tableau and interpolation, read from `diffrax
 Neural states (nmF's delay stages and activations, linear lags z' = g - lam z with constant
 rates lam = lags / dP, 1 / T) take exponential stages (`Lags`): each stage integrates its
 lag exactly for a cubic forcing, so a 1 ms lag, stiff for an explicit method, does not set
-the step size. Without neural states (FMCH, quasi-static nmF) the step is plain Tsit5, the
-method of the diffrax steps.
+the step size. A component whose forcing is linear in another one (nmF's activations in the
+delayed force, where Sat is linear) integrates that part exactly against its source's own
+formula (`Coupling`), so the source's transients are not interpolated either. Without
+neural states (FMCH, quasi-static nmF) the step is plain Tsit5, the method of the diffrax
+steps.
 
 Step-size control is diffrax's default PID controller (an I controller: factor =
 clip(0.9 err^(-1/5), ...)) on the RMS norm of the error scaled by atol + rtol max(|y0|, |y1|)
@@ -155,6 +158,8 @@ class Lags(NamedTuple):
     depends on no other stage: the mechanics' stages stay Tsit5's, whose stage order (1)
     does not enter the lags. The stage's own data depend on Z_i only down the chain, so
     `Neural.depth` substitutions (`AbstractController.neural_depth`) solve for it exactly.
+    With a `Coupling` g_i = r_i + J_i z_s, P_i interpolates r_i alone, and J_i z_s(sigma)
+    enters as the source's own formula (`pair_weights`).
 
     vinv: per stage, the inverse confluent Vandermonde matrix, a = vinv @ (g(0), h g'(0),
     g(c_i), h g'(c_i))."""
@@ -169,14 +174,42 @@ def _hermite(theta):
                                    m * theta ** np.maximum(m - 1, 0)]))
 
 
-def lag_weights(vinv, theta, x):
+def lag_weights(vinv, theta, ph):
     """([W_j], e^(-x theta)): Z(theta) = e^(-x theta) z0 + h sum_j W_j data_j for the
     polynomial forcing a = vinv @ data, with int_0^theta e^(-x (theta - s)) s^m ds =
-    theta^(m+1) m! phi_(m+1)(-x theta). theta in [0, 1], x = lam h."""
+    theta^(m+1) m! phi_(m+1)(-x theta); ph = `phis`(-x theta, n). theta in [0, 1], x = lam
+    h."""
     n = vinv.shape[0]
-    ph = phis(-x * theta, n)
     M = [theta ** (m + 1) * math.factorial(m) * ph[m + 1] for m in range(n)]
     return [sum(float(vinv[m, j]) * M[m] for m in range(n)) for j in range(n)], ph[0]
+
+
+def pair_weights(vinv, theta, u, v, Pu, Pv):
+    """([V_j], K): the effect on Z(theta) of a coupling J z_s in its forcing, where the
+    source z_s is the lag of rate xs / h of its own polynomial forcing a = vinv @ data_s:
+    h J (K z_s(0) + h sum_j V_j data_s,j), with int_0^theta e^(-x (theta - sigma))
+    e^(-xs sigma) dsigma = theta phi_0[u, v] and int_0^theta e^(-x (theta - sigma))
+    int_0^sigma e^(-xs (sigma - s)) s^m ds dsigma = theta^(m+2) m! phi_(m+1)[u, v], u = -xs
+    theta, v = -x theta (`phi_pairs`; Pu, Pv their `phis`)."""
+    n = vinv.shape[0]
+    D = phi_pairs(u, v, Pu, Pv)
+    M = [theta ** (m + 2) * math.factorial(m) * D[m + 1] for m in range(n)]
+    return [sum(float(vinv[m, j]) * M[m] for m in range(n)) for j in range(n)], theta * D[0]
+
+
+def _node_weights(vinv, theta, h, distinct):
+    """(`lag_weights`, `pair_weights` or None) at theta of each distinct (lam, lam_s) (rate,
+    source's rate or None; `_distinct`), the `phis` of each rate computed once."""
+    n = vinv.shape[0]
+    args, ph = {}, {}
+    for r in (r for pair in distinct for r in pair if r is not None):
+        if id(r) not in ph:
+            args[id(r)] = -r * h * theta
+            ph[id(r)] = phis(args[id(r)], n)
+    return [(lag_weights(vinv, theta, ph[id(lam)]),
+             None if lam_s is None else pair_weights(vinv, theta, args[id(lam_s)], args[id(lam)],
+                                                     ph[id(lam_s)], ph[id(lam)]))
+            for lam, lam_s in distinct]
 
 
 TSIT5 = _tsit5()
@@ -188,6 +221,19 @@ def method_for(z) -> Method:
     return TSIT5_LAGS if any(np.size(a) for a in jax.tree.leaves(z)) else TSIT5
 
 
+class Coupling(NamedTuple):
+    """Neural components whose forcing is linear in one other component, its source: g_i =
+    r_i + J_i z_s. The exponential stages integrate J_i z_s against the source's own formula
+    (the lag of its Hermite forcing) exactly, and interpolate only the rest r_i, so a fast
+    transient of the source (nmF's delayed force after a touchdown, e^(-t lags / dP)) is
+    not asked of a cubic. sources: per leaf of z (in order) the index of its source leaf,
+    or -1 (a source has none itself); slopes(t, q, z) -> J, a pytree like z (1/s, read at
+    the coupled leaves), taken at the step's start and kept through it."""
+
+    sources: tuple
+    slopes: object
+
+
 class Neural(NamedTuple):
     """What the exponential stages ask of the neural dynamics z' = g - lam z of both legs:
     rates, lam (a pytree like z, 1/s; a leaf object shared by components of one rate lets
@@ -195,22 +241,32 @@ class Neural(NamedTuple):
     (pytrees like z), whose components depend on each other down chains of at most depth;
     live: a pytree like z of 1 (the component's error counts) or 0 (it is read by nothing
     that follows, such as the lags of a leg that has taken off, which the next section
-    resets: its error does not limit the step), or None (every component counts)."""
+    resets: its error does not limit the step), or None (every component counts);
+    coupling: the components integrated with their source (`Coupling`), or None."""
 
     rates: object
     forcing: object
     depth: int = 1
     live: object = None
+    coupling: Coupling | None = None
 
 
 class Attempt(NamedTuple):
     """One trial step: y1, the scaled error norm, the stage derivatives k (for the dense
-    output; with `Lags`, (k, Hermite data)) and f(t1, y1) if the method is FSAL."""
+    output; with `Lags`, (k, `Hermite`)) and f(t1, y1) if the method is FSAL."""
 
     y1: tuple
     err: jnp.ndarray
     k: list
     f1: tuple | None
+
+
+class Hermite(NamedTuple):
+    """The last stage's forcing data of every neural leaf (in order): (r(0), h r'(0), r(1),
+    h r'(1)), r the forcing less its coupling J z_s (`Coupling`), and J (None without one)."""
+
+    data: list
+    J: list | None
 
 
 def attempt(method: Method, f, neural: Neural | None, t, y0, f0, h, rtol, atol) -> Attempt:
@@ -229,30 +285,28 @@ def attempt(method: Method, f, neural: Neural | None, t, y0, f0, h, rtol, atol) 
     return Attempt(y1, err, ks, ks[-1] if m.fsal else None)
 
 
-def _distinct(rates):
-    """(the distinct leaves of rates, by object; back), where back(values) puts one value
-    per distinct leaf at every leaf that is that object."""
-    leaves, tree = jax.tree.flatten(rates)
-    distinct = list({id(r): r for r in leaves}.values())
+class _Flat(NamedTuple):
+    """The neural leaves' rates lam (in z's leaf order), sources (`Coupling`; all -1
+    without one) and the unflattening of a list of leaves into z's structure."""
 
-    def back(values):
-        by_id = {id(r): v for r, v in zip(distinct, values, strict=True)}
-        return jax.tree.unflatten(tree, [by_id[id(r)] for r in leaves])
-
-    return distinct, back
+    lams: list
+    sources: tuple
+    tree: object
 
 
-def _per_rate(fn, rates):
-    """fn(lam) at each leaf lam of rates, computed once per distinct rate (leaf object)."""
-    distinct, back = _distinct(rates)
-    return back([fn(r) for r in distinct])
+def _flat(neural: Neural, z) -> _Flat:
+    tree = jax.tree.structure(z)
+    lams = tree.flatten_up_to(neural.rates)
+    sources = (neural.coupling.sources if neural.coupling is not None
+               else (-1,) * len(lams))
+    return _Flat(lams, tuple(sources), tree)
 
 
 class _Weights(NamedTuple):
-    """One rate's weights for a step: per stage `lag_weights` at its node, those of the
-    midpoint (the error estimate's dense output), `_correction`, and per distinct rate (in
-    `_distinct`'s order) the correction of a source of that rate through this lag
-    (`_correction` of their `phi_pairs`)."""
+    """One leaf's weights for a step: per stage (`lag_weights` at its node, `pair_weights`
+    or None), those of the midpoint (the error estimate's dense output), `_correction`, and
+    per distinct rate (`_rates`) the correction of a source of that rate carried through
+    this lag (`_correction` of their `phi_pairs`)."""
 
     stages: list
     mid: tuple
@@ -260,97 +314,145 @@ class _Weights(NamedTuple):
     through: list
 
 
-def _step_weights(m, rates, h):
-    """The `_Weights` of every leaf of rates (a pytree like z), computed once per distinct
-    rate (leaf object) into buffers (`trees.buffered`): XLA's CPU fusion would otherwise
-    copy their exponentials and series into every consumer, every neural component of every
-    stage and substitution (docs/engine.md, "Exponential lags, kept": a quarter more
-    instructions, and sweeps about 1.5x slower)."""
-    distinct, back = _distinct(rates)
-
-    def weights(distinct, h):
-        ph = [phis(-r * h, 5) for r in distinct]
-        return [_Weights([lag_weights(m.lags.vinv[i - 1], float(m.c[i]), r * h)
-                          for i in range(1, len(m.b))],
-                         lag_weights(m.lags.vinv[-1], 0.5, r * h), _correction(p),
-                         [_correction(phi_pairs(-s * h, -r * h, ps, p))
-                          for s, ps in zip(distinct, ph, strict=True)])
-                for r, p in zip(distinct, ph, strict=True)]
-
-    return back(trees.buffered(weights)(distinct[0], distinct, h))
+def _rates(fl: _Flat):
+    """The distinct rates of the leaves (by object), in leaf order."""
+    return list({id(lam): lam for lam in fl.lams}.values())
 
 
-def _pick(W, part):
-    """part(w) for each rate's `_Weights` w of the pytree W."""
-    return jax.tree.map(part, W, is_leaf=lambda x: isinstance(x, _Weights))
+def _distinct(fl: _Flat):
+    """(the distinct (lam, lam_s) of the leaves, by object, lam_s the source's rate or None;
+    back(values) -> one value per leaf, that of its (lam, lam_s))."""
+    keys = [(id(lam), None if s < 0 else id(fl.lams[s]))
+            for lam, s in zip(fl.lams, fl.sources, strict=True)]
+    distinct = {}
+    for key, lam, s in zip(keys, fl.lams, fl.sources, strict=True):
+        distinct.setdefault(key, (lam, None if s < 0 else fl.lams[s]))
+
+    def back(values):
+        by_key = dict(zip(distinct, values, strict=True))
+        return [by_key[key] for key in keys]
+
+    return list(distinct.values()), back
+
+
+def _step_weights(m, fl: _Flat, h):
+    """The `_Weights` of every neural leaf, computed once per distinct rate and source rate
+    (leaf objects, `_distinct`) into buffers (`trees.buffered`): XLA's CPU fusion would
+    otherwise copy their exponentials and series into every consumer, every neural component
+    of every stage and substitution (docs/engine.md, "Exponential lags, kept": a quarter
+    more instructions, and sweeps about 1.5x slower)."""
+    distinct, back = _distinct(fl)
+    rates = _rates(fl)
+    # by position: inside the buffer every argument is a tracer of its own
+    of = [[id(r) for r in rates].index(id(lam)) for lam, _ in distinct]
+
+    def weights(distinct, rates, h):
+        stages = [_node_weights(m.lags.vinv[i - 1], float(m.c[i]), h, distinct)
+                  for i in range(1, len(m.b))]
+        mid = _node_weights(m.lags.vinv[-1], 0.5, h, distinct)
+        ph = [phis(-r * h, 5) for r in rates]
+        through = [[_correction(phi_pairs(-r * h, -lam * h, pr, pl))
+                    for r, pr in zip(rates, ph, strict=True)]
+                   for lam, pl in zip(rates, ph, strict=True)]
+        return [_Weights([w[j] for w in stages], mid[j], _correction(ph[k]), through[k])
+                for j, k in enumerate(of)]
+
+    return back(trees.buffered(weights)(fl.lams[0], distinct, rates, h))
+
+
+def _lag_values(fl: _Flat, W, z0, data, h, J, cols):
+    """Per leaf l: sum over cols of h (W_j data_l,j + J_l h V_j data_s,j) (W, V from the
+    leaf's (`lag_weights`, `pair_weights`) W[l], s its source), plus the initial
+    state's e^(-x theta) z_l + h J_l K z_s(0) when z0 is given (else None)."""
+    out = []
+    for l, s in enumerate(fl.sources):
+        (w, e), pair = W[l]
+        v = h * sum(w[j] * data[l][j] for j in cols)
+        if z0 is not None:
+            v = v + e * z0[l]
+        if s >= 0:
+            c = h * sum(pair[0][j] * data[s][j] for j in cols)
+            if z0 is not None:
+                c = c + pair[1] * z0[s]
+            v = v + h * J[l] * c
+        out.append(v)
+    return out
 
 
 def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
     """`attempt` with the neural states z by the exponential stages m.lags, q by m's explicit
-    tableau, leaf by leaf. The error of z: the forcing's defect d = g(t0 + h/2) - P(1/2) at
+    tableau, leaf by leaf. The error of z: the forcing's defect d = r(t0 + h/2) - P(1/2) at
     the midpoint of the step's dense output (q by m's interpolation, z by the last stage's
     formula) times the effect on z1 of the quartic correction d 16 sigma^2 (1 - sigma)^2
-    that removes it, plus the effect of its sources' corrections carried through the forcing
-    (dg/dz_s d_s, the same quartic through both lags; a chain's farther sources are left
-    out). k is (the stage derivatives, the Hermite data of the last stage's
-    forcing polynomial: g(0), h g'(0), g(1), h g'(1), pytrees like z)."""
+    that removes it (r the forcing less its coupling, `Coupling`), plus the effect of its
+    sources' corrections carried through the whole forcing g (dg/dz_s d_s, the same quartic
+    through both lags; a chain's farther sources are left out). k is (the stage
+    derivatives, `Hermite`)."""
     q0, z0 = y0
+    fl = _flat(neural, z0)
+    zs = fl.tree.flatten_up_to(z0)
+    J = (None if neural.coupling is None
+         else fl.tree.flatten_up_to(neural.coupling.slopes(t, q0, z0)))
+
+    def forcing(ti, Q, Z):
+        return [fl.tree.flatten_up_to(x) for x in neural.forcing(ti, Q, fl.tree.unflatten(Z))]
 
     def data(ti, Q, Z):
-        """g and h dg/dt at a state."""
-        g, gd = neural.forcing(ti, Q, Z)
-        return g, jax.tree.map(lambda x: h * x, gd)
+        """Per leaf (r, h dr/dt) at a state: the forcing less its coupling J z_s."""
+        g, gd = forcing(ti, Q, Z)
+        return [(gi, h * di) if s < 0 else
+                (gi - J[i] * Z[s], h * (di - J[i] * (g[s] - fl.lams[s] * Z[s])))
+                for i, (gi, di, s) in enumerate(zip(g, gd, fl.sources, strict=True))]
 
-    W = _step_weights(m, neural.rates, h)
-    start = data(t, q0, z0)
-    ks, Z = [f0], z0
+    W = _step_weights(m, fl, h)
+    start = data(t, q0, zs)
+    ks, Z = [f0], zs
     for i in range(1, len(m.b)):
         ti = t + m.c[i] * h
         Q = _combine(q0, h, m.a[i, :i], [k[0] for k in ks])
-        Wi = _pick(W, lambda w, i=i: w.stages[i - 1])
-        known = jax.tree.map(lambda z, w, a, b: w[1] * z + h * (w[0][0] * a + w[0][1] * b),
-                             z0, Wi, *start)
+        Wi = [w.stages[i - 1] for w in W]
+        known = _lag_values(fl, Wi, zs, [d + (0.0, 0.0) for d in start], h, J, (0, 1))
         for _ in range(neural.depth):
-            own = data(ti, Q, Z)
-            Z = jax.tree.map(lambda k, w, a, b: k + h * (w[0][2] * a + w[0][3] * b),
-                             known, Wi, *own)
-        ks.append(f(ti, (Q, Z)))
-    hermite = start + data(t + h, Q, Z)
+            own = [a + d for a, d in zip(start, data(ti, Q, Z), strict=True)]
+            Z = [k + v for k, v in zip(known, _lag_values(fl, Wi, None, own, h, J, (2, 3)),
+                                       strict=True)]
+        ks.append(f(ti, (Q, fl.tree.unflatten(Z))))
+    hermite = Hermite([a + d for a, d in zip(start, data(t + h, Q, Z), strict=True)], J)
     q1 = _combine(q0, h, m.b, [k[0] for k in ks])
-    z_mid, P_mid = _lag_dense(m, hermite, _pick(W, lambda w: w.mid), z0, h, 0.5)
+    z_mid, P_mid = _lag_dense(m, fl, hermite, [w.mid for w in W], zs, h, 0.5)
     q_mid = _weighted(q0, h, m.dense(0.5), [k[0] for k in ks])
-    g_mid, dg = jax.linearize(lambda Z: neural.forcing(t + h / 2, q_mid, Z)[0], z_mid)
-    defect = jax.tree.map(jnp.subtract, g_mid, P_mid)
+    g_mid, dg = jax.linearize(lambda Z: forcing(t + h / 2, q_mid, Z)[0], z_mid)
+    defect = [g - P - (0.0 if s < 0 else J[l] * z_mid[s])
+              for l, (g, P, s) in enumerate(zip(g_mid, P_mid, fl.sources, strict=True))]
     # each source's defect carried through the forcing: one direction per distinct rate
-    distinct, _ = _distinct(neural.rates)
-    carried = [dg(jax.tree.map(lambda d, r, s=s: d if r is s else jnp.zeros_like(d), defect,
-                               neural.rates)) for s in distinct]
-    err_z = jax.tree.map(lambda d, w, *c: 16 * h * (d * w.correction + h * sum(
-        ci * wi for ci, wi in zip(c, w.through, strict=True))), defect, W, *carried)
+    carried = [dg([d if lam is r else jnp.zeros_like(d) for d, lam in
+                   zip(defect, fl.lams, strict=True)]) for r in _rates(fl)]
+    err_z = [16 * h * (d * w.correction + h * sum(c[l] * wc for c, wc in
+                                                  zip(carried, w.through, strict=True)))
+             for l, (d, w) in enumerate(zip(defect, W, strict=True))]
     if neural.live is not None:
-        err_z = jax.tree.map(lambda e, w: w * e, err_z, neural.live)
-    err = (_combine(jax.tree.map(jnp.zeros_like, q0), h, m.b_err, [k[0] for k in ks]), err_z)
-    y1 = (q1, Z)
+        err_z = [w * e for e, w in zip(err_z, fl.tree.flatten_up_to(neural.live), strict=True)]
+    err = (_combine(jax.tree.map(jnp.zeros_like, q0), h, m.b_err, [k[0] for k in ks]),
+           fl.tree.unflatten(err_z))
+    y1 = (q1, fl.tree.unflatten(Z))
     return Attempt(y1, error_norm(err, y0, y1, rtol, atol), (ks, hermite), ks[-1])
 
 
 def _correction(ph):
     """The effect on z1 of the forcing 16 sigma^2 (1 - sigma)^2 (in units of h d), from
-    phi_3..phi_5 of -lam h."""
+    phi_3..phi_5 of -lam h (`phis`); with their divided differences (`phi_pairs`), its effect
+    through a second lag driven by the first (in units of h^2 dg/dz_s d)."""
     return 2 * ph[3] - 12 * ph[4] + 24 * ph[5]
 
 
-def _lag_dense(m, hermite, W, z0, h, theta):
-    """(z(theta), P(theta)): the last stage's formula and its forcing polynomial at theta,
-    with W the `lag_weights` at theta of each component (a pytree like z)."""
+def _lag_dense(m, fl: _Flat, hermite: Hermite, W, zs, h, theta):
+    """(z(theta), P(theta)) as lists of leaves: the last stage's formula and its forcing
+    polynomial at theta, with W per leaf the (`lag_weights`, `pair_weights`) at theta."""
     vinv = m.lags.vinv[-1]
-    z = jax.tree.map(lambda z, w, *d: w[1] * z + h * sum(wj * dj for wj, dj in
-                                                           zip(w[0], d, strict=True)),
-                     z0, W, *hermite)
+    z = _lag_values(fl, W, zs, hermite.data, h, hermite.J, range(vinv.shape[1]))
     p = [sum(float(vinv[k, j]) * theta ** k for k in range(vinv.shape[0]))
          for j in range(vinv.shape[1])]  # P(theta) = sum_j p_j data_j
-    return z, jax.tree.map(lambda *d: sum(pj * dj for pj, dj in zip(p, d, strict=True)),
-                           *hermite)
+    return z, [sum(pj * dj for pj, dj in zip(p, d, strict=True)) for d in hermite.data]
 
 
 def _combine(y0, h, coeffs, ks):
@@ -382,16 +484,18 @@ def step_factor(err, accepted):
     return jnp.clip(fac, lo, hi)
 
 
-def dense(method: Method, y0, k, h, theta, rates=None):
+def dense(method: Method, y0, k, h, theta, neural: Neural | None = None):
     """y(t0 + theta h) from the step's dense output (theta in [0, 1]); with `Lags`, z(theta)
-    is the last stage's exponential formula at theta, for the rates lam (`Neural.rates`)."""
+    is the last stage's exponential formula at theta, for the neural dynamics of the step."""
     w = method.dense(theta)
     if method.lags is None:
         return _weighted(y0, h, w, k)
     ks, hermite = k
-    W = _per_rate(lambda r: lag_weights(method.lags.vinv[-1], theta, r * h), rates)
-    return (_weighted(y0[0], h, w, [kj[0] for kj in ks]),
-            _lag_dense(method, hermite, W, y0[1], h, theta)[0])
+    fl = _flat(neural, y0[1])
+    distinct, back = _distinct(fl)
+    W = back(_node_weights(method.lags.vinv[-1], theta, h, distinct))
+    z = _lag_dense(method, fl, hermite, W, fl.tree.flatten_up_to(y0[1]), h, theta)[0]
+    return _weighted(y0[0], h, w, [kj[0] for kj in ks]), fl.tree.unflatten(z)
 
 
 def _weighted(y0, h, w, ks):

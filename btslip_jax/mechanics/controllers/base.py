@@ -17,6 +17,7 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from btslip_jax.mechanics.legs import Leg
@@ -62,6 +63,19 @@ class AbstractController(eqx.Module):
         stage's lags by that many substitutions. By default every component of a leg, which
         is always enough."""
         return len(jax.tree.leaves(self.neural_rates()))
+
+    def neural_sources(self):
+        """Per component of the leg's neural state (a pytree like it): the leaf index of the
+        one component that its forcing is linear in, to be integrated with it exactly by
+        the batched engine's exponential step (`rk.Coupling`), or -1. A source has none
+        itself. By default none."""
+        return jax.tree.map(lambda _: -1, self.neural_rates())
+
+    def neural_coupling(self, lg: Leg, z, contact):
+        """J = d g_i / d z_s (z_i's unit per z_s's, per second) of each component i of one leg
+        with a source s (`neural_sources`), at the leg's state; read at those components
+        only. By default zeros."""
+        return jax.tree.map(jnp.zeros_like, z)
 
     def neural_rhs(self, lg: Leg, z, contact):
         """dz/dt = g - lam z of one leg."""

@@ -126,6 +126,25 @@ class NMF(AbstractUnclocked):
                         A_RF=self.RF.stimulation(z.F_d[-1]) / self.T,
                         A_HAM=self.HAM.stimulation(z.F_d[-1]) / self.T)
 
+    def neural_sources(self):
+        """Each activation's forcing Sat(STIM0 + G F_d) / T is linear in the delay's last
+        stage where Sat is (eq. 2.16): that stage is its source. The delay's stages have
+        none (each one's forcing, rate F_(k-1), stays interpolated)."""
+        if not self.dynamics:
+            return NO_STATE
+        last = self.lags - 1
+        return NMFState(F_d=(-1,) * self.lags, A_RF=last, A_HAM=last)
+
+    def neural_coupling(self, lg: Leg, z, contact):
+        """J = G Sat'(STIM0 + G F_d) / T of each activation (1/(N s)), Sat' taken on the
+        side of rising stimulation (`Muscle.stimulation_slope`)."""
+        if not self.dynamics:
+            return z
+        F = z.F_d[-1]
+        return NMFState(F_d=tuple(jnp.zeros_like(F) for _ in z.F_d),
+                        A_RF=self.RF.stimulation_slope(F) / self.T,
+                        A_HAM=self.HAM.stimulation_slope(F) / self.T)
+
     def neural_rest(self, F_s):
         """Quasi-steady neural state for a leg force F_s (0 for a swing leg)."""
         if not self.dynamics:
