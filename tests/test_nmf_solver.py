@@ -228,6 +228,34 @@ def test_lags_error_estimate_per_component(nmf_stance, monkeypatch):
             assert 1 / 1.5 < ratio < 1.5, (h, name, true, ratio)
 
 
+def test_carried_errors_only_where_a_forcing_reads_them(nmf_stance, monkeypatch):
+    """The carried corrections are computed only for the rates that a forcing reads
+    (`rk._reads`): with one lag an activation reads the delayed force and nothing reads an
+    activation; with 4 lags each delay stage reads the one before. The terms left out are
+    exactly zero: the step and its error are those of every pair computed."""
+    def reads(model):
+        q, z = start_of_step(model.body, model.controller, jnp.asarray(S_SEED))
+        zero = jnp.zeros(())
+        ph = Phase(model.controller, (zero, swing_foot_x(model.body, q)), contact(SINGLE_A),
+                   (zero, zero))
+        neural = lane._field(model, rk.TSIT5_LAGS, ph)[1]
+        fl = rk._flat(neural, z)
+        return rk._reads(fl, lambda Z: neural.forcing(0.0, q, fl.tree.unflatten(Z))[0],
+                         fl.tree.flatten_up_to(z))
+
+    assert reads(bj.nmf()) == [[False, False], [True, False]]  # rates (lags / dP, 1 / T)
+    assert reads(bj.nmf(lags=4, dP=0.02, T=0.01)) == [[True, False], [True, False]]
+    f, neural, y0, t0, _ = nmf_stance
+    steps = []
+    for every in (False, True):
+        if every:
+            monkeypatch.setattr(rk, "_reads", lambda fl, fn, zs: [[True] * 2] * 2)
+        a = rk.attempt(rk.TSIT5_LAGS, f, neural, t0, y0, f(t0, y0), 0.008, 1e-6, 1e-8)
+        steps.append((np.asarray(ravel_pytree(a.y1)[0]), float(a.err)))
+    np.testing.assert_array_equal(steps[0][0], steps[1][0])
+    assert steps[0][1] == steps[1][1]
+
+
 def test_neural_depth_substitutions_suffice():
     """A stage's lags are solved by `neural_depth` substitutions (lags + 1 for nmF, 3 lags
     here): two more change no digit of the step, one fewer does. Sat is rounded (stim_smooth

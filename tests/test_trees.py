@@ -1,7 +1,8 @@
 """`simulation.trees.tied`: the identity in value and derivative, and a leaf that it ties to
 an input has a tangent under `jax.jvp` and a batch axis under `jax.vmap` (what lets JAX's
 loop transformations settle in one pass over a step's body). `trees.buffered`: fn's values
-and derivatives, computed in a loop that the compiled program keeps."""
+and derivatives, computed in a loop that the compiled program keeps. `trees.dependence`: the
+inputs each output reads, never fewer than its Jacobian's non-zeros."""
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +10,7 @@ import numpy as np
 from jax.custom_batching import custom_vmap
 from jax.custom_derivatives import SymbolicZero
 
-from btslip_jax.simulation.trees import buffered, tied
+from btslip_jax.simulation.trees import buffered, dependence, tied
 
 TREE = (jnp.asarray([0.0, np.nan, -np.inf, 2.5]), jnp.asarray(3), jnp.asarray(True))
 
@@ -106,3 +107,22 @@ def test_buffered_is_a_loop_in_the_compiled_program():
     assert " while(" in hlo["buffered"]  # XLA cannot count its one trip, so it stays
     # with no traced float among its arguments it is fn itself
     assert buffered(lambda v: v * 2.0)(1.0, 3.0) == 6.0
+
+
+def test_dependence_covers_the_jacobian():
+    """Each output's set holds every input its Jacobian row is non-zero in (at random
+    points), through a jitted call, a select and a loop (whose outputs read all of its
+    inputs: a set may be larger, never smaller); a constant reads none, an input passed
+    through reads itself."""
+    def fn(z):
+        a, b, c, d = z
+        loop = jax.lax.fori_loop(0, 3, lambda i, x: x * 0.5 + d, c)
+        return [a * b, jax.jit(jnp.sin)(c) + 1.0, jnp.where(a > 0, b, 0.0), jnp.asarray(3.0), d,
+                loop]
+
+    want = [{0, 1}, {2}, {0, 1}, set(), {3}, {2, 3}]
+    assert [set(s) for s in dependence(fn, [jnp.zeros(())] * 4)] == want
+    for x in np.random.default_rng(0).normal(size=(5, 4)):
+        jac = jax.jacfwd(lambda v: jnp.stack(fn(list(v))))(jnp.asarray(x))
+        for row, reads in zip(np.asarray(jac), want, strict=True):
+            assert set(np.flatnonzero(row)) <= reads

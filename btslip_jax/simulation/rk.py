@@ -306,7 +306,8 @@ class _Weights(NamedTuple):
     """One leaf's weights for a step: per stage (`lag_weights` at its node, `pair_weights`
     or None), those of the midpoint (the error estimate's dense output), `_correction`, and
     per distinct rate (`_rates`) the correction of a source of that rate carried through
-    this lag (`_correction` of their `phi_pairs`)."""
+    this lag (`_correction` of their `phi_pairs`; None where the leaf's forcing reads no
+    leaf of that rate, `_reads`)."""
 
     stages: list
     mid: tuple
@@ -335,12 +336,25 @@ def _distinct(fl: _Flat):
     return list(distinct.values()), back
 
 
-def _step_weights(m, fl: _Flat, h):
+def _reads(fl: _Flat, forcing_of_z, zs):
+    """reads[a][b]: whether a leaf of the distinct rate a (`_rates`) has a forcing that
+    reads a leaf of rate b (`trees.dependence` of forcing_of_z(Z) -> the forcing's leaves at
+    the neural leaves zs); where it reads none, the source's error carried through it is
+    exactly zero and is not computed."""
+    rates = _rates(fl)
+    index = [[id(r) for r in rates].index(id(lam)) for lam in fl.lams]
+    dep = trees.dependence(forcing_of_z, zs)
+    return [[any(index[i] == b for l, d in enumerate(dep) if index[l] == a for i in d)
+             for b in range(len(rates))] for a in range(len(rates))]
+
+
+def _step_weights(m, fl: _Flat, h, reads):
     """The `_Weights` of every neural leaf, computed once per distinct rate and source rate
     (leaf objects, `_distinct`) into buffers (`trees.buffered`): XLA's CPU fusion would
     otherwise copy their exponentials and series into every consumer, every neural component
     of every stage and substitution (docs/engine.md, "Exponential lags, kept": a quarter
-    more instructions, and sweeps about 1.5x slower)."""
+    more instructions, and sweeps about 1.5x slower). reads: `_reads`, the pairs of rates
+    whose carried correction is needed."""
     distinct, back = _distinct(fl)
     rates = _rates(fl)
     # by position: inside the buffer every argument is a tracer of its own
@@ -351,9 +365,9 @@ def _step_weights(m, fl: _Flat, h):
                   for i in range(1, len(m.b))]
         mid = _node_weights(m.lags.vinv[-1], 0.5, h, distinct)
         ph = [phis(-r * h, 5) for r in rates]
-        through = [[_correction(phi_pairs(-r * h, -lam * h, pr, pl))
-                    for r, pr in zip(rates, ph, strict=True)]
-                   for lam, pl in zip(rates, ph, strict=True)]
+        through = [[_correction(phi_pairs(-r * h, -lam * h, pr, pl)) if reads[a][b] else None
+                    for b, (r, pr) in enumerate(zip(rates, ph, strict=True))]
+                   for a, (lam, pl) in enumerate(zip(rates, ph, strict=True))]
         return [_Weights([w[j] for w in stages], mid[j], _correction(ph[k]), through[k])
                 for j, k in enumerate(of)]
 
@@ -404,7 +418,8 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
                 (gi - J[i] * Z[s], h * (di - J[i] * (g[s] - fl.lams[s] * Z[s])))
                 for i, (gi, di, s) in enumerate(zip(g, gd, fl.sources, strict=True))]
 
-    W = _step_weights(m, fl, h)
+    reads = _reads(fl, lambda Z: forcing(t, q0, Z)[0], zs)
+    W = _step_weights(m, fl, h, reads)
     start = data(t, q0, zs)
     ks, Z = [f0], zs
     for i in range(1, len(m.b)):
@@ -425,10 +440,13 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
     defect = [g - P - (0.0 if s < 0 else J[l] * z_mid[s])
               for l, (g, P, s) in enumerate(zip(g_mid, P_mid, fl.sources, strict=True))]
     # each source's defect carried through the forcing: one direction per distinct rate
+    # that some forcing reads (`_reads`)
     carried = [dg([d if lam is r else jnp.zeros_like(d) for d, lam in
-                   zip(defect, fl.lams, strict=True)]) for r in _rates(fl)]
+                   zip(defect, fl.lams, strict=True)]) if any(row[b] for row in reads)
+               else None for b, r in enumerate(_rates(fl))]
     err_z = [16 * h * (d * w.correction + h * sum(c[l] * wc for c, wc in
-                                                  zip(carried, w.through, strict=True)))
+                                                  zip(carried, w.through, strict=True)
+                                                  if wc is not None))
              for l, (d, w) in enumerate(zip(defect, W, strict=True))]
     if neural.live is not None:
         err_z = [w * e for e, w in zip(err_z, fl.tree.flatten_up_to(neural.live), strict=True)]

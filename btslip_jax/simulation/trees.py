@@ -1,11 +1,13 @@
 """Pytree selects: the one tree-wide `jnp.where` of the diffrax step, the engine's lanes and
 the samplers (a conditional reset, an accepted trial step, a failed phase), `tied`, the
-selects that start a loop's carry batched and differentiated like the loop's inputs, and
-`buffered`, a function whose results XLA must compute once, into buffers."""
+selects that start a loop's carry batched and differentiated like the loop's inputs,
+`buffered`, a function whose results XLA must compute once, into buffers, and `dependence`,
+which of a function's outputs read which of its inputs."""
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.extend.core import Literal
 
 
 def where(mask, a, b):
@@ -81,6 +83,25 @@ def buffered(fn):
         return once(dyn)
 
     return call
+
+
+def dependence(fn, leaves):
+    """For each output leaf of fn(leaves) (leaves: a list of arrays), the frozenset of the
+    indices of the leaves it depends on, from fn's jaxpr (traced once, not evaluated): an
+    equation's outputs depend on all of its inputs, so the sets may be larger than the true
+    dependence (a select of a constant branch, a loop) but never smaller. A zero set means
+    that the output's derivative in every leaf is exactly zero."""
+    closed = jax.make_jaxpr(fn)(leaves)
+    jaxpr = closed.jaxpr
+    reads = {v: frozenset({i}) for i, v in enumerate(jaxpr.invars)}
+
+    def of(v):
+        return frozenset() if isinstance(v, Literal) else reads.get(v, frozenset())
+
+    for eqn in jaxpr.eqns:
+        d = frozenset().union(*(of(v) for v in eqn.invars))
+        reads.update((v, d) for v in eqn.outvars)
+    return [of(v) for v in jaxpr.outvars]
 
 
 def _first_float(tree):
