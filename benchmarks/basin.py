@@ -62,6 +62,14 @@ def timed(fn):
     return out, time.perf_counter() - t0, time.process_time() - c0
 
 
+def save(out, directory, name):
+    """Write the dict out as JSON to directory/name (made if missing) and say where."""
+    path = Path(directory) / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
+    print(f"saved {path}")
+
+
 def grid(name):
     """(phi, phid) in rad, rad/s."""
     if name == "anchor":
@@ -359,15 +367,11 @@ def main():
     rows = ratios(runs, pools, loop, cores)
     print_rates(args, runs, loop, cores)
     print_ratios(rows)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"basin_{args.grid}_{platform.node() or 'host'}.json"
-    path.write_text(json.dumps({
-        "note": args.note, "cores": cores, "load_average_1_5_15_min": load, "grid": args.grid,
-        "rtol": args.rtol,
-        "package": {"path": str(cache.PACKAGE), "code_sha256": cache.code_hash()},
-        "runs": runs, "compiled_loop": loop, "ratios": rows}, indent=1))
-    print(f"saved {path}")
+    save({"note": args.note, "cores": cores, "load_average_1_5_15_min": load,
+          "grid": args.grid, "rtol": args.rtol,
+          "package": {"path": str(cache.PACKAGE), "code_sha256": cache.code_hash()},
+          "runs": runs, "compiled_loop": loop, "ratios": rows},
+         args.out, f"basin_{args.grid}_{platform.node() or 'host'}.json")
 
 
 if __name__ == "__main__":

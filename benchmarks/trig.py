@@ -16,7 +16,6 @@ the cells whose steps or cause differ between the two; saves benchmarks/results/
 """
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -27,7 +26,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from basin import build, grid, starts, timed  # noqa: E402
+from basin import build, grid, save, starts, timed  # noqa: E402
 
 BATCH, APPLICATIONS = 256, 20_000
 
@@ -124,10 +123,7 @@ def main():
     rows = [sweeps(m, args.repeats) for m in args.models]
     out = {"per_element_ns": costs, "sweeps": rows, "versions": versions(),
            "date": time.strftime("%Y-%m-%d")}
-    path = Path(args.out) / "trig.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=1))
-    print(f"saved {path}")
+    save(out, args.out, "trig.json")
 
 
 if __name__ == "__main__":

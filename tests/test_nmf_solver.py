@@ -256,6 +256,55 @@ def test_carried_errors_only_where_a_forcing_reads_them(nmf_stance, monkeypatch)
     assert steps[0][1] == steps[1][1]
 
 
+def test_tabled_step_equals_the_computed_one(nmf_stance):
+    """A tabled method (`rk.tabled`: the lags' weights once per engine call at every step
+    size of `rk.H_GRID`) takes the step that computes its weights, at grid sizes of 0.2 to
+    13 ms (both sides of the phi series' switch, lam h = 1); off the grid its error is NaN
+    (no weights), so a lane would fail loudly, not step with wrong weights."""
+    f, neural, y0, t0, _ = nmf_stance
+    tabled = rk.tabled(rk.TSIT5_LAGS, neural, t0, y0)
+    assert tabled.lags.table.rows.shape[0] == len(rk.H_GRID)
+    for h_wanted in (2e-4, 1e-3, 4e-3, 1.3e-2):
+        h = rk.step_size(tabled, jnp.asarray(h_wanted), jnp.asarray(1.0))
+        steps = [rk.attempt(m, f, neural, t0, y0, f(t0, y0), h, 1e-6, 1e-8)
+                 for m in (rk.TSIT5_LAGS, tabled)]
+        # the table is computed vectorized over the grid, the step's own weights in a
+        # buffer: the same arithmetic, fused apart (last bits)
+        np.testing.assert_allclose(ravel_pytree(steps[1].y1)[0], ravel_pytree(steps[0].y1)[0],
+                                   rtol=1e-13, atol=1e-13)
+        # the error norm (in units of the tolerance) is a defect, a difference of terms of
+        # order |y| / (rtol |y|) = 1e6: its rounding is about 1e-10 whatever its size
+        np.testing.assert_allclose(float(steps[1].err), float(steps[0].err), rtol=1e-9,
+                                   atol=1e-8)
+    off = rk.attempt(tabled, f, neural, t0, y0, f(t0, y0), jnp.asarray(4.1e-3), 1e-6, 1e-8)
+    assert np.isnan(float(off.err))
+
+
+def test_step_size_on_the_grid():
+    """`rk.step_size`: without a table min(h, h_max); with one, the grid's size nearest to h
+    in log (within half a grid step, 2.2 %), at most h_max when h_max is on the grid's
+    range, the grid's ends outside it."""
+    class Table:
+        lags = rk.Lags((), table=object())
+
+    rng = np.random.default_rng(3)
+    h = 10.0 ** rng.uniform(-9, 0, 2000)
+    h_max = 10.0 ** rng.uniform(-9, 0.5, 2000)
+    plain = np.asarray(rk.step_size(rk.TSIT5_LAGS, jnp.asarray(h), jnp.asarray(h_max)))
+    np.testing.assert_array_equal(plain, np.minimum(h, h_max))
+    got = np.asarray(rk.step_size(Table, jnp.asarray(h), jnp.asarray(h_max)))
+    assert np.all(np.isin(got, rk.H_GRID))
+    assert np.all(got <= h_max)
+    free = h < h_max / 1.05  # h_max far enough not to bind
+    ratio = np.log2(got[free] / h[free]) * rk.H_PER_OCTAVE
+    assert np.max(np.abs(ratio)) <= 0.5 + 1e-9
+    capped = ~free & (h > h_max)
+    assert np.all(got[capped] > h_max[capped] / 2 ** (1 / rk.H_PER_OCTAVE))
+    ends = np.asarray(rk.step_size(Table, jnp.asarray([1e-15, 1.0, 100.0]),
+                                   jnp.asarray([1.0, 1e-15, 100.0])))
+    np.testing.assert_array_equal(ends, [rk.H_GRID[0], rk.H_GRID[0], rk.H_GRID[-1]])
+
+
 def test_neural_depth_substitutions_suffice():
     """A stage's lags are solved by `neural_depth` substitutions (lags + 1 for nmF, 3 lags
     here): two more change no digit of the step, one fewer does. Sat is rounded (stim_smooth

@@ -24,6 +24,7 @@ from btslip_jax.simulation.lane import (
     stability,
     start_walk,
     step_gains,
+    tabled,
     trial,
 )
 from btslip_jax.simulation.phases import PHASES
@@ -240,6 +241,7 @@ def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, wind
     `steps` steps each, with the solver settings `solver` (the model's own are not read);
     returns the Cells of its cells."""
     method, proto = _proto(model, S0[0])  # S0[0] is a cell: padding rows come last
+    method = tabled(model, method, proto)  # the lags' weights once, for every step size
     L, K, R = cfg.lanes, min(cfg.event_slots, cfg.lanes), min(cfg.refill_slots, cfg.lanes)
     L_tail = max(L // TAIL_SHRINK, 1)
     R = min(R, L_tail)

@@ -152,6 +152,15 @@ def _coupling(model, ph: Phase):
                        slopes)
 
 
+def tabled(model, method, ln: Lane):
+    """method with the weights of its lags tabled for the model's rates (`rk.tabled`), from
+    a lane's neural dynamics (any lane: only the rates and the structure are read); method
+    itself without lags."""
+    if method.lags is None:
+        return method
+    return rk.tabled(method, _field(model, method, _phase_args(model, ln))[1], ln.t, ln.y)
+
+
 def _conditions(model, method, ln: Lane) -> Lane:
     """f (FSAL methods), g and m of a lane at its (t, y, phase)."""
     ph = _phase_args(model, ln)
@@ -226,7 +235,7 @@ def trial(model, method, solver: Solver, ln: Lane) -> Trial:
     """One trial step of the lane, its acceptance and what it crossed."""
     ph = _phase_args(model, ln)
     f, neural = _field(model, method, ph)
-    h = jnp.minimum(ln.h, ln.t_phase + solver.max_phase_time - ln.t)
+    h = rk.step_size(method, ln.h, ln.t_phase + solver.max_phase_time - ln.t)
     f0 = ln.f if method.fsal else f(ln.t, ln.y)
     att = rk.attempt(method, f, neural, ln.t, ln.y, f0, h, solver.rtol, solver.atol)
     accepted = att.err < 1.0

@@ -13,7 +13,9 @@ steps.
 
 Step-size control is diffrax's default PID controller (an I controller: factor =
 clip(0.9 err^(-1/5), ...)) on the RMS norm of the error scaled by atol + rtol max(|y0|, |y1|)
-over the components of q and z.
+over the components of q and z. A method with a table of the lags' weights (`tabled`) takes
+the step sizes of a grid (`H_GRID`, 16 per octave) nearest to the controller's (`step_size`),
+so that a step reads its weights instead of computing them.
 
 References: Ch. Tsitouras, Comput. Math. Appl. 62 (2011) 770-775; M. Hochbruck,
 A. Ostermann, Exponential integrators, Acta Numer. 19 (2010) 209-286.
@@ -26,6 +28,7 @@ import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 from btslip_jax.simulation import trees
 
@@ -162,9 +165,11 @@ class Lags(NamedTuple):
     enters as the source's own formula (`pair_weights`).
 
     vinv: per stage, the inverse confluent Vandermonde matrix, a = vinv @ (g(0), h g'(0),
-    g(c_i), h g'(c_i))."""
+    g(c_i), h g'(c_i)); table: the weights at every step size of `H_GRID` for one model's
+    rates (`LagTable`, `tabled`), or None (each step computes its own)."""
 
     vinv: tuple
+    table: "LagTable | None" = None
 
 
 def _hermite(theta):
@@ -348,30 +353,96 @@ def _reads(fl: _Flat, forcing_of_z, zs):
              for b in range(len(rates))] for a in range(len(rates))]
 
 
+def _weights_at(m, distinct, rates, reads, of, h):
+    """The `_Weights` of each distinct (lam, lam_s) (`_distinct`; of: the index in rates of
+    each one's lam) for a step of size h (s): per stage node, at the midpoint, the
+    correction and, where a forcing reads the rate (reads: `_reads`), the carried ones."""
+    stages = [_node_weights(m.lags.vinv[i - 1], float(m.c[i]), h, distinct)
+              for i in range(1, len(m.b))]
+    mid = _node_weights(m.lags.vinv[-1], 0.5, h, distinct)
+    ph = [phis(-r * h, 5) for r in rates]
+    through = [[_correction(phi_pairs(-r * h, -lam * h, pr, pl)) if reads[a][b] else None
+                for b, (r, pr) in enumerate(zip(rates, ph, strict=True))]
+               for a, (lam, pl) in enumerate(zip(rates, ph, strict=True))]
+    return [_Weights([w[j] for w in stages], mid[j], _correction(ph[k]), through[k])
+            for j, k in enumerate(of)]
+
+
 def _step_weights(m, fl: _Flat, h, reads):
-    """The `_Weights` of every neural leaf, computed once per distinct rate and source rate
-    (leaf objects, `_distinct`) into buffers (`trees.buffered`): XLA's CPU fusion would
-    otherwise copy their exponentials and series into every consumer, every neural component
-    of every stage and substitution (docs/engine.md, "Exponential lags, kept": a quarter
-    more instructions, and sweeps about 1.5x slower). reads: `_reads`, the pairs of rates
-    whose carried correction is needed."""
+    """The `_Weights` of every neural leaf for a step of size h: read from the method's
+    table (`tabled`; h must be one of `H_GRID`, as `step_size` gives), or computed once per
+    distinct rate and source rate (leaf objects, `_distinct`) into buffers
+    (`trees.buffered`): XLA's CPU fusion would otherwise copy their exponentials and series
+    into every consumer, every neural component of every stage and substitution
+    (docs/engine.md, "Exponential lags, kept": a quarter more instructions, and sweeps about
+    1.5x slower). reads: `_reads`, the pairs of rates whose carried correction is needed."""
     distinct, back = _distinct(fl)
     rates = _rates(fl)
     # by position: inside the buffer every argument is a tracer of its own
     of = [[id(r) for r in rates].index(id(lam)) for lam, _ in distinct]
+    if m.lags.table is not None:
+        return back(m.lags.table.unravel(m.lags.table.rows[_level(h)]))
 
     def weights(distinct, rates, h):
-        stages = [_node_weights(m.lags.vinv[i - 1], float(m.c[i]), h, distinct)
-                  for i in range(1, len(m.b))]
-        mid = _node_weights(m.lags.vinv[-1], 0.5, h, distinct)
-        ph = [phis(-r * h, 5) for r in rates]
-        through = [[_correction(phi_pairs(-r * h, -lam * h, pr, pl)) if reads[a][b] else None
-                    for b, (r, pr) in enumerate(zip(rates, ph, strict=True))]
-                   for a, (lam, pl) in enumerate(zip(rates, ph, strict=True))]
-        return [_Weights([w[j] for w in stages], mid[j], _correction(ph[k]), through[k])
-                for j, k in enumerate(of)]
+        return _weights_at(m, distinct, rates, reads, of, h)
 
     return back(trees.buffered(weights)(fl.lams[0], distinct, rates, h))
+
+
+H_PER_OCTAVE = 16
+H_GRID = 2.0 ** (np.arange(-40 * H_PER_OCTAVE, 2 * H_PER_OCTAVE + 1) / H_PER_OCTAVE)
+"""s: the step sizes of a tabled method (`tabled`), 2^(k/16) from 2^-40 s (about 1e-12 s)
+to 4 s: neighbours 4.4 % apart."""
+
+
+def _level(h):
+    """Int[]: the index in H_GRID of its step size nearest to h (in log), clipped."""
+    k = jnp.round(H_PER_OCTAVE * jnp.log2(h)) - np.log2(H_GRID[0]) * H_PER_OCTAVE
+    return jnp.clip(k, 0, len(H_GRID) - 1).astype(int)
+
+
+class LagTable(NamedTuple):
+    """The exponential stages' weights (`_weights_at`) of one model's rates at every step
+    size of `H_GRID`: rows Float[n P], one per step size, each the weights raveled;
+    unravel(row) gives them back. Built once per engine call (`tabled`), so a step gathers
+    a row (P numbers) where it would compute them (about 2,000 operations for nmF)."""
+
+    rows: jnp.ndarray
+    unravel: object
+
+
+def tabled(m: Method, neural: Neural, t, y) -> Method:
+    """m with its lags' weights at every step size of `H_GRID` for the rates of neural
+    (`LagTable`), the neural dynamics of a state y = (q, z) at t (only their structure and
+    rates are read). A step of the returned method must take a grid step size
+    (`step_size`)."""
+    q, z = y
+    fl = _flat(neural, z)
+    reads = _reads(fl, lambda Z: neural.forcing(t, q, fl.tree.unflatten(Z))[0],
+                   fl.tree.flatten_up_to(z))
+    distinct = _distinct(fl)[0]
+    rates = _rates(fl)
+    of = [[id(r) for r in rates].index(id(lam)) for lam, _ in distinct]
+
+    def row(h):
+        return ravel_pytree(_weights_at(m, distinct, rates, reads, of, h))[0]
+
+    grid = jnp.asarray(H_GRID)
+    unravel = ravel_pytree(_weights_at(m, distinct, rates, reads, of, grid[0]))[1]
+    return m._replace(lags=m.lags._replace(table=LagTable(jax.vmap(row)(grid), unravel)))
+
+
+def step_size(m: Method, h, h_max):
+    """The step size (s) of a trial step that the controller sized h, at most h_max (the
+    phase's time limit): min(h, h_max); for a tabled method (`tabled`) the grid's size
+    (`H_GRID`) nearest to h, or the largest at most h_max (the smallest size of the grid
+    where h_max is below it)."""
+    if m.lags is None or m.lags.table is None:
+        return jnp.minimum(h, h_max)
+    top = (jnp.floor(H_PER_OCTAVE * jnp.log2(jnp.maximum(h_max, H_GRID[0])))
+           - np.log2(H_GRID[0]) * H_PER_OCTAVE)
+    k = jnp.minimum(_level(h), jnp.clip(top, 0, len(H_GRID) - 1).astype(int))
+    return jnp.asarray(H_GRID)[k]
 
 
 def _lag_values(fl: _Flat, W, z0, data, h, J, cols):
@@ -453,7 +524,10 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
     err = (_combine(jax.tree.map(jnp.zeros_like, q0), h, m.b_err, [k[0] for k in ks]),
            fl.tree.unflatten(err_z))
     y1 = (q1, fl.tree.unflatten(Z))
-    return Attempt(y1, error_norm(err, y0, y1, rtol, atol), (ks, hermite), ks[-1])
+    norm = error_norm(err, y0, y1, rtol, atol)
+    if m.lags.table is not None:  # a step size off the table's grid has no weights: NaN
+        norm = jnp.where(jnp.asarray(H_GRID)[_level(h)] == h, norm, jnp.nan)
+    return Attempt(y1, norm, (ks, hermite), ks[-1])
 
 
 def _correction(ph):
