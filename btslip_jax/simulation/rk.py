@@ -325,6 +325,12 @@ def _rates(fl: _Flat):
     return list({id(lam): lam for lam in fl.lams}.values())
 
 
+def _index(rates, lam):
+    """The position of the rate lam in rates (`_rates`), by object: inside a buffer every
+    argument is a tracer of its own, so weights are matched to rates by position."""
+    return [id(r) for r in rates].index(id(lam))
+
+
 def _distinct(fl: _Flat):
     """(the distinct (lam, lam_s) of the leaves, by object, lam_s the source's rate or None;
     back(values) -> one value per leaf, that of its (lam, lam_s))."""
@@ -347,7 +353,7 @@ def _reads(fl: _Flat, forcing_of_z, zs):
     the neural leaves zs); where it reads none, the source's error carried through it is
     exactly zero and is not computed."""
     rates = _rates(fl)
-    index = [[id(r) for r in rates].index(id(lam)) for lam in fl.lams]
+    index = [_index(rates, lam) for lam in fl.lams]
     dep = trees.dependence(forcing_of_z, zs)
     return [[any(index[i] == b for l, d in enumerate(dep) if index[l] == a for i in d)
              for b in range(len(rates))] for a in range(len(rates))]
@@ -377,11 +383,10 @@ def _step_weights(m, fl: _Flat, h, reads):
     (docs/engine.md, "Exponential lags, kept": a quarter more instructions, and sweeps about
     1.5x slower). reads: `_reads`, the pairs of rates whose carried correction is needed."""
     distinct, back = _distinct(fl)
-    rates = _rates(fl)
-    # by position: inside the buffer every argument is a tracer of its own
-    of = [[id(r) for r in rates].index(id(lam)) for lam, _ in distinct]
     if m.lags.table is not None:
         return back(m.lags.table.unravel(m.lags.table.rows[_level(h)]))
+    rates = _rates(fl)
+    of = [_index(rates, lam) for lam, _ in distinct]
 
     def weights(distinct, rates, h):
         return _weights_at(m, distinct, rates, reads, of, h)
@@ -422,7 +427,7 @@ def tabled(m: Method, neural: Neural, t, y) -> Method:
                    fl.tree.flatten_up_to(z))
     distinct = _distinct(fl)[0]
     rates = _rates(fl)
-    of = [[id(r) for r in rates].index(id(lam)) for lam, _ in distinct]
+    of = [_index(rates, lam) for lam, _ in distinct]
 
     def row(h):
         return ravel_pytree(_weights_at(m, distinct, rates, reads, of, h))[0]

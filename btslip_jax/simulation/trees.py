@@ -89,8 +89,8 @@ def dependence(fn, leaves):
     """For each output leaf of fn(leaves) (leaves: a list of arrays), the frozenset of the
     indices of the leaves it depends on, from fn's jaxpr (traced once, not evaluated): an
     equation's outputs depend on all of its inputs, so the sets may be larger than the true
-    dependence (a select of a constant branch, a loop) but never smaller. A zero set means
-    that the output's derivative in every leaf is exactly zero."""
+    dependence (a select of a constant branch, a loop) but never smaller. An empty set
+    means that the output's derivative in every leaf is exactly zero."""
     closed = jax.make_jaxpr(fn)(leaves)
     jaxpr = closed.jaxpr
     reads = {v: frozenset({i}) for i, v in enumerate(jaxpr.invars)}
