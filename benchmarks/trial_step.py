@@ -41,24 +41,25 @@ def program(model, gait, S0, table, iterations):
 
     from btslip_jax.simulation import device_loop as dl
     from btslip_jax.simulation import engine
-    from btslip_jax.simulation.lane import trial
 
     p = engine.make_params(model, target_speed=gait.speed)
-    method, proto = dl._proto(p.model, S0[0])
-    reading = (p.rule, p.window, p.target, p.band * p.target)
-    lane = dl._packing(proto, dl._row_of(proto, "cell"))
 
     def run(arrays, solver, S0):
         m = eqx.combine(arrays, p.form)  # the parameters traced, as in the engine
-        meth = dl.tabled(m, method, proto) if table else method
-        dev = dl.Device(m, p.cfg, solver, meth, S0, jnp.zeros(S0.shape[0]), p.steps, reading,
-                        proto, lane, dl._packing(trial(m, meth, solver, proto)), None)
+        dev = dl._device(m, p.cfg, solver, S0, jnp.zeros(S0.shape[0]), p.steps,
+                         (p.rule, p.window, p.target, p.band * p.target))[0]
         lanes = jax.vmap(lambda c: dl._fresh(dev, c), out_axes=1)(jnp.arange(LANES))
         return jax.lax.fori_loop(0, iterations, lambda i, v: dl._lanewise(
             lambda x: dl._advance(dev, x), v, out_axes=(1, 0, 1))[0], lanes)
 
     args = (p.arrays, p.solver, jnp.asarray(S0))
-    return jax.jit(run).lower(*args).compile(), args
+    tabled = dl.tabled
+    if not table:  # read while tracing: the untabled method, each step its own weights
+        dl.tabled = lambda model, method, ln: method
+    try:
+        return jax.jit(run).lower(*args).compile(), args
+    finally:
+        dl.tabled = tabled
 
 
 def measure(name, iterations, repeats):

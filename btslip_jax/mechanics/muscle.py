@@ -108,12 +108,8 @@ class Muscle(eqx.Module):
         """
         lo, hi = self.stim_min, 1.0
         u = self.STIM0 + self.G * F_leg
-        if isinstance(self.stim_smooth, float | int) and self.stim_smooth == 0:
-            return jnp.clip(u, lo, hi)  # known when traced (`static_clips`): the clip alone
-        sigma = jnp.asarray(self.stim_smooth, float)
-        sg = jnp.where(sigma > 0, sigma, 1.0)
-        soft = lo + sg * (trig.softplus((u - lo) / sg) - trig.softplus((u - hi) / sg))
-        return jnp.where(sigma > 0, soft, jnp.clip(u, lo, hi))
+        return self._rounded(jnp.clip(u, lo, hi), lambda sg: lo + sg * (
+            trig.softplus((u - lo) / sg) - trig.softplus((u - hi) / sg)))
 
     def stimulation_slope(self, F_leg):
         """d Sat(STIM0 + G F_leg) / d F_leg (1/N): G inside the clip's range, its corners
@@ -121,13 +117,17 @@ class Muscle(eqx.Module):
         `stim_smooth` > 0 the rounded form's derivative."""
         lo, hi = self.stim_min, 1.0
         u = self.STIM0 + self.G * F_leg
-        clip = jnp.where((u >= lo) & (u < hi), self.G, 0.0)
+        return self._rounded(jnp.where((u >= lo) & (u < hi), self.G, 0.0), lambda sg: self.G * (
+            jax.nn.sigmoid((u - lo) / sg) - jax.nn.sigmoid((u - hi) / sg)))
+
+    def _rounded(self, clip, soft):
+        """Sat's clip form, or with `stim_smooth` sigma > 0 its rounded form soft(sigma):
+        the clip alone where sigma is a concrete 0 (`static_clips`), else both and a select
+        on sigma (traced)."""
         if isinstance(self.stim_smooth, float | int) and self.stim_smooth == 0:
             return clip
         sigma = jnp.asarray(self.stim_smooth, float)
-        sg = jnp.where(sigma > 0, sigma, 1.0)
-        soft = self.G * (jax.nn.sigmoid((u - lo) / sg) - jax.nn.sigmoid((u - hi) / sg))
-        return jnp.where(sigma > 0, soft, clip)
+        return jnp.where(sigma > 0, soft(jnp.where(sigma > 0, sigma, 1.0)), clip)
 
 
 def static_clips(tree):

@@ -235,13 +235,25 @@ def _narrow(dev: Device, s: LoopState, width) -> LoopState:
     return LoopState(_idle(dev, tail, idx >= L), s.nxt, s.out, s.it)
 
 
+def _device(model, cfg: Config, solver: Solver, S0, clock0, steps, reading):
+    """(the `Device` of the cells S0, a Cells entry: the results' packing and rows), its
+    method with the lags' weights tabled once for every step size (`tabled`)."""
+    method, proto = _proto(model, S0[0])  # S0[0] is a cell: padding rows come last
+    method = tabled(model, method, proto)
+    lane = _packing(proto, _row_of(proto, "cell"))
+    dev = Device(model, cfg, solver, method, S0, clock0, steps, reading, proto, lane,
+                 _packing(trial(model, method, solver, proto)), None)
+    example = _result(dev, proto, jnp.zeros((), int))
+    return dev._replace(out=_packing(example)), example
+
+
 def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, window, target,
                band):
     """Walk the cells S0: Float[n 5] of one device (rows that are not finite are skipped),
     `steps` steps each, with the solver settings `solver` (the model's own are not read);
     returns the Cells of its cells."""
-    method, proto = _proto(model, S0[0])  # S0[0] is a cell: padding rows come last
-    method = tabled(model, method, proto)  # the lags' weights once, for every step size
+    dev, example = _device(model, cfg, solver, S0, clock0, steps,
+                           (rule, window, target, band * target))
     L, K, R = cfg.lanes, min(cfg.event_slots, cfg.lanes), min(cfg.refill_slots, cfg.lanes)
     L_tail = max(L // TAIL_SHRINK, 1)
     R = min(R, L_tail)
@@ -250,14 +262,7 @@ def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, wind
     few = S0.shape[0] <= L_tail
     if few:
         L, K, R = L_tail, max(K // TAIL_SHRINK, 1), 0
-    reading = (rule, window, target, band * target)
-    lane = _packing(proto, _row_of(proto, "cell"))
-    dev = Device(model, cfg, solver, method, S0, clock0, steps, reading, proto, lane,
-                 _packing(trial(model, method, solver, proto)), None)
     zero = jnp.zeros((), int)
-    example = _result(dev, proto, zero)  # a Cells entry: its packing, and the results' rows
-    dev = dev._replace(out=_packing(example))
-
     lanes = jax.vmap(lambda c: _fresh(dev, c), out_axes=1)(jnp.arange(L))
     out = jnp.zeros((dev.out.pack(example).shape[0], S0.shape[0]))
     out, lanes = _finish(dev, lanes, out, zero)

@@ -400,20 +400,23 @@ H_GRID = 2.0 ** (np.arange(-40 * H_PER_OCTAVE, 2 * H_PER_OCTAVE + 1) / H_PER_OCT
 to 4 s: neighbours 4.4 % apart."""
 
 
-def _level(h):
-    """Int[]: the index in H_GRID of its step size nearest to h (in log), clipped."""
-    k = jnp.round(H_PER_OCTAVE * jnp.log2(h)) - np.log2(H_GRID[0]) * H_PER_OCTAVE
+def _level(h, to_int=jnp.round):
+    """Int[]: the index in H_GRID of its step size nearest to h (in log; to_int=jnp.floor:
+    the largest at most h), clipped to the grid."""
+    k = to_int(H_PER_OCTAVE * jnp.log2(h)) - np.log2(H_GRID[0]) * H_PER_OCTAVE
     return jnp.clip(k, 0, len(H_GRID) - 1).astype(int)
 
 
 class LagTable(NamedTuple):
     """The exponential stages' weights (`_weights_at`) of one model's rates at every step
     size of `H_GRID`: rows Float[n P], one per step size, each the weights raveled;
-    unravel(row) gives them back. Built once per engine call (`tabled`), so a step gathers
-    a row (P numbers) where it would compute them (about 2,000 operations for nmF)."""
+    unravel(row) gives them back; reads: the `_reads` they were built for (which carried
+    corrections they hold). Built once per engine call (`tabled`), so a step gathers a row
+    (P numbers) where it would compute them (about 2,000 operations for nmF)."""
 
     rows: jnp.ndarray
     unravel: object
+    reads: list
 
 
 def tabled(m: Method, neural: Neural, t, y) -> Method:
@@ -434,7 +437,8 @@ def tabled(m: Method, neural: Neural, t, y) -> Method:
 
     grid = jnp.asarray(H_GRID)
     unravel = ravel_pytree(_weights_at(m, distinct, rates, reads, of, grid[0]))[1]
-    return m._replace(lags=m.lags._replace(table=LagTable(jax.vmap(row)(grid), unravel)))
+    return m._replace(lags=m.lags._replace(table=LagTable(jax.vmap(row)(grid), unravel,
+                                                          reads)))
 
 
 def step_size(m: Method, h, h_max):
@@ -444,9 +448,7 @@ def step_size(m: Method, h, h_max):
     where h_max is below it)."""
     if m.lags is None or m.lags.table is None:
         return jnp.minimum(h, h_max)
-    top = (jnp.floor(H_PER_OCTAVE * jnp.log2(jnp.maximum(h_max, H_GRID[0])))
-           - np.log2(H_GRID[0]) * H_PER_OCTAVE)
-    k = jnp.minimum(_level(h), jnp.clip(top, 0, len(H_GRID) - 1).astype(int))
+    k = jnp.minimum(_level(h), _level(jnp.maximum(h_max, H_GRID[0]), jnp.floor))
     return jnp.asarray(H_GRID)[k]
 
 
@@ -494,7 +496,8 @@ def _attempt_lags(m, f, neural, t, y0, f0, h, rtol, atol) -> Attempt:
                 (gi - J[i] * Z[s], h * (di - J[i] * (g[s] - fl.lams[s] * Z[s])))
                 for i, (gi, di, s) in enumerate(zip(g, gd, fl.sources, strict=True))]
 
-    reads = _reads(fl, lambda Z: forcing(t, q0, Z)[0], zs)
+    reads = (_reads(fl, lambda Z: forcing(t, q0, Z)[0], zs) if m.lags.table is None
+             else m.lags.table.reads)
     W = _step_weights(m, fl, h, reads)
     start = data(t, q0, zs)
     ks, Z = [f0], zs
