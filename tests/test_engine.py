@@ -203,6 +203,42 @@ def test_a_rejected_step_over_its_event_aims_past_it():
     assert aim(0.2, -1.0, -2.0) == 0.2
 
 
+def test_packed_lanes_round_trip_and_are_row_major():
+    """A batch of lanes packs into Float[W L], a field per row (`device_loop._packing`):
+    each column is that lane's `ravel_pytree` (ints, bools, a leaf of two, a leaf that no
+    lane changes) and unpacks exactly; and a loop that carries packed lanes keeps them
+    row-major (layout {1,0}). Packed as a vmap of `ravel_pytree`, XLA laid them out
+    lane-major ({0,1}), every field's read strided across the lanes (docs/engine.md)."""
+    import jax
+    from jax.flatten_util import ravel_pytree
+
+    from btslip_jax.simulation.device_loop import _lanewise, _packing
+
+    def lane(c):
+        return {"x": c * 0.5, "n": (3 * c).astype(int), "ok": c > 2.0,
+                "v": jnp.stack([c, -c]), "k": jnp.asarray(7.0)}
+
+    c = jnp.arange(5.0)
+    p = _packing(lane(c[0]))
+    packed = jax.vmap(lambda c: p.pack(lane(c)), out_axes=1)(c)
+    expect = np.stack([np.asarray(ravel_pytree(lane(ci))[0]) for ci in c], axis=1)
+    np.testing.assert_array_equal(packed, expect)
+    back = _lanewise(p.unpack, packed, out_axes=0)
+    for key, value in jax.vmap(lane)(c).items():
+        np.testing.assert_array_equal(back[key], value)
+        assert back[key].dtype == value.dtype, key
+
+    def step(v):
+        ln = p.unpack(v)
+        return p.pack({**ln, "x": ln["x"] * ln["v"][0] + ln["k"], "n": ln["n"] + 1})
+
+    lanes = jax.vmap(lambda c: p.pack(lane(c)), out_axes=1)(jnp.arange(64.0))
+    loop = jax.jit(lambda v: jax.lax.fori_loop(0, 3, lambda i, v: _lanewise(step, v), v))
+    text = loop.lower(lanes).compile().as_text()
+    assert f"f64[{lanes.shape[0]},64]{{1,0}}" in text
+    assert "{0,1}" not in text
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="S0"):
         walk_cells(MODEL, np.zeros((3, 4)))

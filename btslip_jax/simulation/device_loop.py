@@ -62,9 +62,10 @@ def _slots(mask, k):
 
 class Packing(NamedTuple):
     """Between a pytree of scalars and one float vector: a batch of lanes is one Float[W L]
-    array (a lane per column), so gathering or scattering lanes is one operation, not one
-    per field. Integer and boolean fields round-trip exactly through float64. cell: the row
-    of a Lane's `cell` (the only field the loop reads without unpacking)."""
+    array (a lane per column, a field per row), so gathering or scattering lanes is one
+    operation, not one per field. Integer and boolean fields round-trip exactly through
+    float64. cell: the row of a Lane's `cell` (the only field the loop reads without
+    unpacking)."""
 
     pack: Callable
     unpack: Callable
@@ -72,8 +73,29 @@ class Packing(NamedTuple):
 
 
 def _packing(example, cell=None) -> Packing:
-    _, unravel = ravel_pytree(example)
-    return Packing(lambda tree: ravel_pytree(tree)[0], unravel, cell)
+    flat, unravel = ravel_pytree(example)
+    return Packing(lambda tree: _rows([jnp.asarray(x, flat.dtype) for x in jax.tree.leaves(tree)]),
+                   unravel, cell)
+
+
+@jax.custom_batching.custom_vmap
+def _rows(leaves):
+    """Float[W]: the leaves raveled into one vector, in order (`ravel_pytree`'s)."""
+    return jnp.concatenate([jnp.ravel(x) for x in leaves])
+
+
+@_rows.def_vmap
+def _rows_vmap(n, batched, leaves):
+    """Vmapped, each leaf becomes rows of a Float[W n] array, every lane's value of a field
+    side by side, and that array is the packed batch (its transpose, for vmap's axis 0). A
+    vmap of `_rows` itself would concatenate Float[n 1] columns into Float[n W]; XLA then
+    laid the loop's packed lanes out lane-major to make the transpose free, so that every
+    read of a field strided across the lanes (docs/engine.md, "The packed lanes' layout":
+    a third of FMCH's trial step, a quarter of nmF's)."""
+    rows = [(x if b else jnp.broadcast_to(x, (n, *jnp.shape(x)))).reshape(
+        n, int(np.prod(jnp.shape(x)[1 if b else 0:]))).T
+        for x, b in zip(leaves, batched[0], strict=True)]
+    return jnp.concatenate(rows).T, True
 
 
 def _lanewise(f, *args, out_axes=1):
