@@ -92,9 +92,9 @@ def _rows_vmap(n, batched, leaves):
     laid the loop's packed lanes out lane-major to make the transpose free, so that every
     read of a field strided across the lanes (docs/engine.md, "The packed lanes' layout":
     a third of FMCH's trial step, a quarter of nmF's)."""
-    rows = [(x if b else jnp.broadcast_to(x, (n, *jnp.shape(x)))).reshape(
-        n, int(np.prod(jnp.shape(x)[1 if b else 0:]))).T
-        for x, b in zip(leaves, batched[0], strict=True)]
+    lanes = [x if b else jnp.broadcast_to(x, (n, *jnp.shape(x)))
+             for x, b in zip(leaves, batched[0], strict=True)]
+    rows = [x.reshape(n, int(np.prod(x.shape[1:]))).T for x in lanes]
     return jnp.concatenate(rows).T, True
 
 
