@@ -50,7 +50,7 @@ def program(model, gait, S0, table, iterations):
                          (p.rule, p.window, p.target, p.band * p.target))[0]
         lanes = jax.vmap(lambda c: dl._fresh(dev, c), out_axes=1)(jnp.arange(LANES))
         return jax.lax.fori_loop(0, iterations, lambda i, v: dl._lanewise(
-            lambda x: dl._advance(dev, x), v, out_axes=(1, 0, 1))[0], lanes)
+            lambda x: dl._advance(dev, x), v, out_axes=(1, 0, 0, 1))[0], lanes)
 
     args = (p.arrays, p.solver, jnp.asarray(S0))
     tabled = dl.tabled

@@ -12,12 +12,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from margins import with_margin
-from test_engine import PHYSICAL, compare_with_walks, grid_starts, random_starts
+from test_engine import (
+    PHYSICAL,
+    assert_same_walks,
+    compare_with_walks,
+    grid_starts,
+    random_starts,
+)
 
 import btslip_jax as bj
 from btslip_jax.analysis.basin import GRIDS
 from btslip_jax.constants import CAUSES
-from btslip_jax.simulation.engine import walk_cells
+from btslip_jax.simulation.engine import SMALL, walk_cells
 from btslip_jax.simulation.walk import walk_jit
 
 
@@ -72,6 +78,26 @@ def test_engine_equals_walks_nmf(nmf_gait):
                                           np.radians([-100.0, 0.0, 80.0])))
     cells = walk_cells(model, S0, target_speed=nmf_gait.speed)[0]
     compare_with_walks(model, S0, cells, range(len(S0)), nmf_gait.speed, 1e-4, min_kept=10)
+
+
+def test_take_offs_beyond_the_load_slots_wait(nmf_gait):
+    """One load slot (`Config.load_slots`: of the event slots, those whose samples read the
+    forces, nmF's take-offs) for 16 lanes, and event slots to spare (8: a lane's event comes
+    every ~12 trial steps, so the waits are take-offs that coincide): a take-off beyond the
+    load slot waits and repeats its trial step, the other events are located without the
+    forces. The walks are those of the narrow program (`engine.SMALL` cells: every slot
+    samples every phase's condition), on the cells with a margin (the batch widths
+    differ)."""
+    model = bj.nmf(rtol=1e-6, atol=1e-8)
+    target = float(nmf_gait.speed)
+    S0 = _random_box_starts(model, nmf_gait, 40, seed=3)
+    every = walk_cells(model, S0, target_speed=target, chunk_size=SMALL)[0]
+    split = walk_cells(model, S0, target_speed=target, lanes=16, event_slots=8,
+                       load_slots=1)[0]
+    assert split.waits.sum() > 0
+    keep = with_margin(model, S0, target)
+    assert keep.sum() >= 36, keep.sum()
+    assert_same_walks(every, split, keep)
 
 
 def test_start_past_a_failure_fails_at_once():

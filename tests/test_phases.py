@@ -8,14 +8,24 @@ import pytest
 
 import btslip_jax as bj
 from btslip_jax.constants import RULES, Cause
-from btslip_jax.simulation.dynamics import Phase, section_to_state, swing_foot_x
+from btslip_jax.simulation.dynamics import (
+    Phase,
+    section_to_state,
+    start_of_step,
+    swing_foot_x,
+    takeoff_load,
+    touchdown_gap,
+)
 from btslip_jax.simulation.phases import (
     DOUBLE,
+    LOAD_PHASES,
+    PHASES,
     SINGLE_A,
     SINGLE_B,
     contact,
     crossed,
     entry_cause,
+    primary,
     touches_down_at_once,
 )
 from btslip_jax.simulation.walk import is_stable
@@ -92,3 +102,31 @@ def test_step_beyond_a_margin_and_immediate_touchdown():
     ph = ph._replace(foot=(zero, swing_foot_x(body, high)))
     assert int(entry_cause(SINGLE_A, body, high, ph)) == Cause.none
     assert bool(touches_down_at_once(body, low)) and not bool(touches_down_at_once(body, high))
+
+
+def test_primary_of_some_phases():
+    """`primary` with `among` computes the conditions of those phases only (the others NaN,
+    not computed); the take-off load is the one condition that reads the forces, so nmF's
+    neural states: changing them moves it and no other phase's condition."""
+    model = bj.nmf()
+    body = model.body
+    S = jnp.asarray([1.0, 1.05, 0.0, np.pi / 2, 0.0])
+    q, z = start_of_step(body, model.controller, S)
+    t = jnp.zeros(())
+    ph = Phase(model.controller, (t - 0.3, t + 0.3), contact(DOUBLE), (t - 0.3, t))
+    assert LOAD_PHASES == (DOUBLE,)
+    every = np.array([float(primary(jnp.asarray(p), body, (q, z), t, ph)) for p in PHASES])
+    close = dict(rtol=1e-12, atol=1e-15)  # one switch against eager calls: last bits
+    np.testing.assert_allclose(every[[SINGLE_A, DOUBLE]], [float(touchdown_gap(body, q)), float(
+        takeoff_load(body, (q, z), t, ph))], **close)
+    for among in ((SINGLE_A, SINGLE_B), LOAD_PHASES):
+        got = np.array([float(primary(jnp.asarray(p), body, (q, z), t, ph, among))
+                        for p in PHASES])
+        inside = np.isin(PHASES, among)
+        np.testing.assert_allclose(got[inside], every[inside], **close)
+        assert np.all(np.isnan(got[~inside]))
+    active = (z[0]._replace(A_HAM=z[0].A_HAM + 0.3), z[1])
+    moved = np.array([float(primary(jnp.asarray(p), body, (q, active), t, ph))
+                      for p in PHASES])
+    reads = np.abs(moved - every) > 1e-3
+    assert reads.tolist() == [p in LOAD_PHASES for p in PHASES]

@@ -20,14 +20,16 @@ from btslip_jax.simulation.lane import (
     Lane,
     Solver,
     at_event,
+    event_values,
     first_sizes,
+    needs_load,
     stability,
     start_walk,
     step_gains,
     tabled,
     trial,
 )
-from btslip_jax.simulation.phases import PHASES
+from btslip_jax.simulation.phases import LOAD_PHASES, PHASES
 
 TAIL_SHRINK = 8
 """Once the queue is empty and at most lanes / TAIL_SHRINK walks are left, they are moved to a
@@ -178,7 +180,8 @@ def _finish(dev: Device, lanes, out, it):
 
 def _advance(dev: Device, v):
     """One trial step of a packed lane: accepted, rejected, or an event to locate. Returns
-    the lane, whether it has an event and its packed Trial."""
+    the lane, whether it has an event, whether that event `needs_load`, and its packed
+    Trial."""
     model, method, solver = dev.model, dev.method, dev.solver
     ln = dev.lane.unpack(v)
     tr = trial(model, method, solver, ln)
@@ -198,14 +201,51 @@ def _advance(dev: Device, v):
         cause=jnp.where(active & bad, Cause.solver,
                         jnp.where(timeout, Cause.timeout, ln.cause)),
         trials=ln.trials + active, accepted=ln.accepted + acc, waits=ln.waits + event)
-    return dev.lane.pack(new), event, dev.trial.pack(tr)
+    return dev.lane.pack(new), event, event & needs_load(ln, tr), dev.trial.pack(tr)
 
 
-def _locate(dev: Device, v, w):
+def _values(dev: Device, v, w, among):
+    """The `event_values` of a slotted lane (conditions of the phases `among` only)."""
+    return event_values(dev.model, dev.method, dev.lane.unpack(v), dev.trial.unpack(w), among)
+
+
+def _locate(dev: Device, v, w, values):
     """The event of a slotted lane, in the trial step that crossed it."""
     _, _, target, tol = dev.reading
     return dev.lane.pack(at_event(dev.model, dev.method, dev.steps, dev.lane.unpack(v),
-                                  dev.trial.unpack(w), target, tol))
+                                  dev.trial.unpack(w), values, target, tol))
+
+
+NO_LOAD = tuple(p for p in PHASES if p not in LOAD_PHASES)
+"""The phases whose events are located without the forces (`needs_load`)."""
+
+
+def _events(dev: Device, stepped, trials, event, load, K, J):
+    """The lanes with up to K of their events located and reset, at most J < K of them on a
+    condition that reads the forces (`needs_load`; the others sample theirs without them;
+    J >= K: every slot samples every phase's). A lane with an event beyond those waits: it
+    repeats its trial step."""
+    L = stepped.shape[1]
+    if J < K:
+        event = event & (~load | (jnp.cumsum(load) <= J))
+    idx, _ = _slots(event, K)
+    take = jnp.minimum(idx, L - 1)
+    v, w = stepped[:, take], trials[:, take]
+    values = _lanewise(lambda v, w: _values(dev, v, w, NO_LOAD if J < K else PHASES), v, w)
+    if J < K:
+        values = _loaded(dev, values, v, w, load[take] & (idx < L), J)
+    located = _lanewise(lambda v, w, x: _locate(dev, v, w, x), v, w, values)
+    return stepped.at[:, idx].set(located, mode="drop")
+
+
+def _loaded(dev: Device, values, v, w, load, J):
+    """values: Float[N K] of K slotted lanes (packed v, w), those of the (at most J) lanes
+    where load holds sampled again with the forces."""
+    K = v.shape[1]
+    jdx, _ = _slots(load, J)
+    jtake = jnp.minimum(jdx, K - 1)
+    loaded = _lanewise(lambda v, w: _values(dev, v, w, LOAD_PHASES), v[:, jtake], w[:, jtake])
+    return values.at[:, jdx].set(loaded, mode="drop")
 
 
 def _refill(dev: Device, s: LoopState, R) -> LoopState:
@@ -220,16 +260,14 @@ def _refill(dev: Device, s: LoopState, R) -> LoopState:
     return LoopState(lanes, s.nxt + jnp.sum(valid), out, s.it)
 
 
-def body(dev: Device, s: LoopState, K, R) -> LoopState:
-    """One iteration: every lane one trial step, up to K events located and reset, the
-    finished lanes' results written, up to R new walks started (R = 0: the queue is empty,
-    and no refill is compiled)."""
-    L = s.lanes.shape[1]
-    stepped, event, trials = _lanewise(lambda v: _advance(dev, v), s.lanes, out_axes=(1, 0, 1))
-    idx, _ = _slots(event, K)
-    take = jnp.minimum(idx, L - 1)
-    located = _lanewise(lambda v, w: _locate(dev, v, w), stepped[:, take], trials[:, take])
-    lanes = stepped.at[:, idx].set(located, mode="drop")
+def body(dev: Device, s: LoopState, K, R, J) -> LoopState:
+    """One iteration: every lane one trial step, up to K events located and reset (J of
+    them on a condition that reads the forces, `_events`), the finished lanes' results
+    written, up to R new walks started (R = 0: the queue is empty, and no refill is
+    compiled)."""
+    stepped, event, load, trials = _lanewise(lambda v: _advance(dev, v), s.lanes,
+                                             out_axes=(1, 0, 0, 1))
+    lanes = _events(dev, stepped, trials, event, load, K, J)
     out, lanes = _finish(dev, lanes, s.out, s.it)
     s = LoopState(lanes, s.nxt, out, s.it)
     if R:
@@ -277,23 +315,29 @@ def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, wind
     dev, example = _device(model, cfg, solver, S0, clock0, steps,
                            (rule, window, target, band * target))
     L, K, R = cfg.lanes, min(cfg.event_slots, cfg.lanes), min(cfg.refill_slots, cfg.lanes)
+    # without neural states a take-off's condition costs what the others do: every slot
+    # samples every phase's
+    J = K if dev.method.lags is None else min(cfg.load_slots, K)
     L_tail = max(L // TAIL_SHRINK, 1)
     R = min(R, L_tail)
     # at most L_tail cells: every one starts at once, and the wide loop would hand them to
     # the tail loop before its first iteration; compile only the tail loop
     few = S0.shape[0] <= L_tail
-    if few:
+    if few:  # the narrow loop's few events sample every phase (a wait there is latency)
         L, K, R = L_tail, max(K // TAIL_SHRINK, 1), 0
+        J = K
     zero = jnp.zeros((), int)
     lanes = jax.vmap(lambda c: _fresh(dev, c), out_axes=1)(jnp.arange(L))
     out = jnp.zeros((dev.out.pack(example).shape[0], S0.shape[0]))
     out, lanes = _finish(dev, lanes, out, zero)
     s = LoopState(lanes, jnp.asarray(min(L, S0.shape[0])), out, zero)
     if not few and L_tail < L:  # the last walks in a loop of fewer lanes, which cost less
-        s = jax.lax.while_loop(lambda s: cond(dev, s, L_tail), lambda s: body(dev, s, K, R), s)
+        s = jax.lax.while_loop(lambda s: cond(dev, s, L_tail),
+                               lambda s: body(dev, s, K, R, J), s)
         s = _narrow(dev, s, L_tail)
         K, R = max(K // TAIL_SHRINK, 1), 0  # the queue is empty
-    s = jax.lax.while_loop(lambda s: cond(dev, s, None), lambda s: body(dev, s, K, R), s)
+        J = K
+    s = jax.lax.while_loop(lambda s: cond(dev, s, None), lambda s: body(dev, s, K, R, J), s)
     return _lanewise(dev.out.unpack, s.out, out_axes=0)
 
 

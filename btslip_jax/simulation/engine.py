@@ -13,9 +13,12 @@ path). The design, and why:
 * **Rare work on a few lanes.** Locating an event (a bracketed Illinois root find on the
   step's dense output, `roots`) and resetting at it, and starting a new walk, are needed by
   a few lanes per iteration; they are gathered into small fixed-size slot batches
-  (``event_slots``, ``refill_slots``) instead of being computed, masked, on every lane. A lane
-  whose event finds no free slot repeats the same trial step in the next iteration, so its
-  walk is the same whatever its neighbours do.
+  (``event_slots``, ``refill_slots``) instead of being computed, masked, on every lane. An
+  event is sampled on the step's dense output at a few points; only a take-off's condition
+  (the trailing leg's load) reads the forces, and with them nmF's muscles, so only a few of
+  the event slots (``load_slots``) sample it. A lane whose event finds no free slot repeats
+  the same trial step in the next iteration, so its walk is the same whatever its
+  neighbours do.
 * **One array per scalar.** The state is a pytree of scalars per lane (`BodyState`, the
   controllers' neural states); XLA keeps one contiguous array per component.
 * **Every core.** The cells are split over all local devices (`jax.shard_map`); each device
@@ -78,18 +81,22 @@ until the lanes outnumber the device's walks; see benchmarks/basin.py."""
 
 
 def make_params(model, *, steps=50, rule="settled", target_speed=None, band=0.05, window=10,
-                lanes=LANES, event_slots=None, refill_slots=None) -> Params:
+                lanes=LANES, event_slots=None, refill_slots=None, load_slots=None) -> Params:
     """Params of `batch_fn` (see `walk_cells` for the arguments), validated. event_slots,
-    refill_slots default to lanes / 8 and lanes / 16 (an event every ~9 solver steps)."""
+    refill_slots, load_slots default to lanes / 8, lanes / 16 and 3/8 of event_slots (an
+    event every ~9 solver steps, a third of them take-offs)."""
     event_slots = max(8, lanes // 8) if event_slots is None else event_slots
     refill_slots = max(4, lanes // 16) if refill_slots is None else refill_slots
+    load_slots = max(1, 3 * event_slots // 8) if load_slots is None else load_slots
     check_rule(rule)
     for name, v in (("steps", steps), ("window", window), ("lanes", lanes),
-                    ("event_slots", event_slots), ("refill_slots", refill_slots)):
+                    ("event_slots", event_slots), ("refill_slots", refill_slots),
+                    ("load_slots", load_slots)):
         if int(v) != v or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     target = model.speed if target_speed is None else float(target_speed)
-    cfg = Config(lanes=int(lanes), event_slots=int(event_slots), refill_slots=int(refill_slots))
+    cfg = Config(lanes=int(lanes), event_slots=int(event_slots), refill_slots=int(refill_slots),
+                 load_slots=int(load_slots))
     arrays, form = eqx.partition(as_arrays(_without_solver(model)), eqx.is_array)
     return Params(arrays, Solver.of(model), jnp.asarray(int(steps)),
                   jnp.asarray(RULES.index(rule)), jnp.asarray(int(window)),
@@ -180,7 +187,8 @@ def walk_cells(model, S0, clock=None, *, chunk_size=None, checkpoint=None, progr
     clock: Float[N] preflex clocks (s; default the model's). options: steps (50), rule
     ("settled"), target_speed (m/s, default the model's), band (0.05), window (10): the
     stability reading (`walk.is_stable`); lanes (LANES), event_slots (lanes / 8),
-    refill_slots (lanes / 16): the engine's widths per device (module docstring).
+    refill_slots (lanes / 16), load_slots (3/8 of event_slots): the engine's widths per
+    device (module docstring).
     chunk_size (default `chunk_for(N)`), checkpoint, progress, meta: as `simulation.sweep` (a
     checkpointed sweep stopped and started again resumes; the model (`model_meta`: its
     parameters and solver settings) and the engine's settings are added to meta, so a

@@ -20,6 +20,7 @@ from btslip_jax.simulation.dynamics import (
 )
 from btslip_jax.simulation.phases import (
     DOUBLE,
+    LOAD_PHASES,
     PHASES,
     SINGLE_A,
     SINGLE_B,
@@ -41,11 +42,15 @@ NODES = chebyshev_points(9)
 class Config(NamedTuple):
     """Static settings of one engine compilation: lanes: walks side by side per device;
     event_slots, refill_slots: lanes per iteration that may locate an event or start a new
-    walk. (The steps per walk are traced: one compilation serves every step count.)"""
+    walk; load_slots: of the event slots, those that may locate an event on a condition
+    that reads the forces (`needs_load`: a take-off, whose samples cost nmF a muscle torque
+    and the neural states' dense output each; read for models with neural states only).
+    (The steps per walk are traced: one compilation serves every step count.)"""
 
     lanes: int = 256
     event_slots: int = 32
     refill_slots: int = 16
+    load_slots: int = 12
 
 
 class Solver(NamedTuple):
@@ -272,26 +277,42 @@ def stability(steps, ln: Lane, rule, window, target, tol):
     return verdict.verdict(rule, ln.tr, ln.n >= steps, window, steps, target, tol)
 
 
-def at_event(model, method, steps, ln: Lane, tr: Trial, target, tol) -> Lane:
-    """Locate the event of an event lane in its step and apply the phase's reset there (a
-    walk of `steps` steps)."""
+def needs_load(ln: Lane, tr: Trial):
+    """Whether the event of a lane's trial step is located on a condition that reads the
+    forces (`LOAD_PHASES`): its primary condition crossed in such a phase."""
+    return tr.fired & jnp.isin(ln.phase, jnp.asarray(LOAD_PHASES))
+
+
+def event_values(model, method, ln: Lane, tr: Trial, among=PHASES):
+    """Float[len(NODES)]: the condition that the event of a lane's trial step is located on
+    (the phase's primary condition, or the failure margin where only that crossed) at the
+    step's NODES, the ends as the trial step saw them (so that the samples change sign).
+    among: as `primary` (a lane in another phase must have crossed its failure margin only,
+    `needs_load`)."""
+    body = model.body
+    ph = _phase_args(model, ln)
+    neural = _field(model, method, ph)[1]
+    by_fail = ~tr.fired  # only the failure margin crossed: locate that
+
+    def cond(theta):
+        y = rk.dense(method, ln.y, tr.att.k, tr.h, theta, neural)
+        g = primary(ln.phase, body, y, ln.t + theta * tr.h, ph, among)
+        return jnp.where(by_fail, failure_margin(body, y[0], ph, ln.phase)[0], g)
+
+    values = jax.vmap(cond)(jnp.asarray(NODES[0]))
+    values = values.at[0].set(jnp.where(by_fail, ln.m, ln.g))
+    return values.at[-1].set(jnp.where(by_fail, tr.m1, tr.g1))
+
+
+def at_event(model, method, steps, ln: Lane, tr: Trial, values, target, tol) -> Lane:
+    """Locate the event of an event lane in its step, from its `event_values`, and apply the
+    phase's reset there (a walk of `steps` steps)."""
     body = model.body
     ph = _phase_args(model, ln)
     att, h, p = tr.att, tr.h, ln.phase
-    by_fail = ~tr.fired  # only the failure margin crossed: locate that
-
+    by_fail = ~tr.fired
     neural = _field(model, method, ph)[1]
-
-    def cond(theta):
-        y = rk.dense(method, ln.y, att.k, h, theta, neural)
-        g = primary(p, body, y, ln.t + theta * h, ph)
-        return jnp.where(by_fail, failure_margin(body, y[0], ph, p)[0], g)
-
     x, w = NODES
-    values = jax.vmap(cond)(jnp.asarray(x))
-    # the ends as the trial step saw them, so that the samples change sign
-    values = values.at[0].set(jnp.where(by_fail, ln.m, ln.g))
-    values = values.at[-1].set(jnp.where(by_fail, tr.m1, tr.g1))
     theta = interpolant_root(values, jnp.asarray(x), jnp.asarray(w))
     y = rk.dense(method, ln.y, att.k, h, theta, neural)
     t = ln.t + theta * h

@@ -60,12 +60,20 @@ def contact(p):
     return jnp.where(p <= DOUBLE, 1.0, 0.0), jnp.where(p > SINGLE_A, 1.0, 0.0)
 
 
-def primary(p, body, y, t, ph: Phase):
+LOAD_PHASES = (DOUBLE,)
+"""The phases whose `primary` condition reads the forces, and so the neural states: the
+take-off load. The engine locates their events in slots of their own (`device_loop`)."""
+
+
+def primary(p, body, y, t, ph: Phase, among=PHASES):
     """The condition that ends phase p where it crosses zero downward: the touchdown gap,
-    the take-off load, minus the section gap (the hip passes the foot)."""
-    return jax.lax.switch(p, (lambda: touchdown_gap(body, y[0]),
-                              lambda: takeoff_load(body, y, t, ph),
-                              lambda: -section_gap(body, y[0], ph)))
+    the take-off load, minus the section gap (the hip passes the foot). among: the phases
+    whose condition is computed (static; NaN for the others, for a caller that knows p is
+    not one of them: under vmap every branch is computed for every lane)."""
+    conditions = (lambda: touchdown_gap(body, y[0]), lambda: takeoff_load(body, y, t, ph),
+                  lambda: -section_gap(body, y[0], ph))
+    return jax.lax.switch(p, tuple(c if i in among else lambda: jnp.full_like(t, jnp.nan)
+                                   for i, c in zip(PHASES, conditions, strict=True)))
 
 
 def margins(body, q, stance_leg):
