@@ -226,13 +226,14 @@ def _events(dev: Device, stepped, trials, event, load, K, J):
     J >= K: every slot samples every phase's). A lane with an event beyond those waits: it
     repeats its trial step."""
     L = stepped.shape[1]
-    if J < K:
+    split = J < K
+    if split:
         event = event & (~load | (jnp.cumsum(load) <= J))
     idx, _ = _slots(event, K)
     take = jnp.minimum(idx, L - 1)
     v, w = stepped[:, take], trials[:, take]
-    values = _lanewise(lambda v, w: _values(dev, v, w, NO_LOAD if J < K else PHASES), v, w)
-    if J < K:
+    values = _lanewise(lambda v, w: _values(dev, v, w, NO_LOAD if split else PHASES), v, w)
+    if split:
         values = _loaded(dev, values, v, w, load[take] & (idx < L), J)
     located = _lanewise(lambda v, w, x: _locate(dev, v, w, x), v, w, values)
     return stepped.at[:, idx].set(located, mode="drop")
@@ -323,9 +324,8 @@ def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, wind
     # at most L_tail cells: every one starts at once, and the wide loop would hand them to
     # the tail loop before its first iteration; compile only the tail loop
     few = S0.shape[0] <= L_tail
-    if few:  # the narrow loop's few events sample every phase (a wait there is latency)
+    if few:
         L, K, R = L_tail, max(K // TAIL_SHRINK, 1), 0
-        J = K
     zero = jnp.zeros((), int)
     lanes = jax.vmap(lambda c: _fresh(dev, c), out_axes=1)(jnp.arange(L))
     out = jnp.zeros((dev.out.pack(example).shape[0], S0.shape[0]))
@@ -336,8 +336,8 @@ def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, wind
                                lambda s: body(dev, s, K, R, J), s)
         s = _narrow(dev, s, L_tail)
         K, R = max(K // TAIL_SHRINK, 1), 0  # the queue is empty
-        J = K
-    s = jax.lax.while_loop(lambda s: cond(dev, s, None), lambda s: body(dev, s, K, R, J), s)
+    # the narrow loop's few events: every slot samples every phase's (a wait is latency)
+    s = jax.lax.while_loop(lambda s: cond(dev, s, None), lambda s: body(dev, s, K, R, K), s)
     return _lanewise(dev.out.unpack, s.out, out_axes=0)
 
 
