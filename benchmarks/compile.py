@@ -16,9 +16,9 @@ JAX's persistent compilation cache is off in that process (the command line turn
 event of `jax.monitoring` is counted and saved: no hit, so the figures are a cold start. From
 the optimized HLO (``compiled.as_text()``) it counts instructions, while loops and fusions.
 Prints a table and saves benchmarks/results/compile.json (--note: free text saved with it).
---tail-shrink N sets `device_loop.TAIL_SHRINK` in the child (1: no tail loop, one while loop
-instead of two) and saves compile_tail<N>.json instead; --cells N takes the grid's first N
-starts (nearest the gait first, as `basin` orders them: a small sweep, whose chunk
+--tail-lanes N sets the engine's `tail_lanes` (`Config`; the lane count, 256: no tail loop,
+one while loop instead of two) and saves compile_tail<N>.json instead; --cells N takes the
+grid's first N starts (nearest the gait first, as `basin` orders them: a small sweep, whose chunk
 `engine.chunk_for` sizes) and saves compile_cells<N>.json.
 """
 
@@ -81,10 +81,6 @@ def child(args):
     import btslip_jax as bj
 
     devices = bj.use_all_cores(args.devices[0])
-    if args.tail_shrink:
-        from btslip_jax.simulation import device_loop
-
-        device_loop.TAIL_SHRINK = args.tail_shrink
     import jax
 
     jax.config.update("jax_enable_compilation_cache", False)
@@ -100,7 +96,7 @@ def child(args):
     n = len(S0)
     leaves = [S0, np.full(n, float(default_clock(model)))]
     in_tree = jax.tree_util.tree_structure((0, 0))
-    params = make_params(model, target_speed=args.speed)
+    params = make_params(model, target_speed=args.speed, tail_lanes=args.tail_lanes or None)
     batch = -(-chunk_for(n) // devices) * devices  # sweep's compute batch
     sharding = cell_sharding(jax.devices())
     structs = batch_structs(leaves, in_tree, batch, sharding)
@@ -128,7 +124,7 @@ def child(args):
 def run_child(args, model, devices, starts_path, speed):
     """The child's result dict for one model on `devices` JAX CPU devices."""
     cmd = [sys.executable, __file__, "--child", "--model", model, "--rtol", str(args.rtol),
-           "--tail-shrink", str(args.tail_shrink),
+           "--tail-lanes", str(args.tail_lanes),
            "--devices", str(devices), "--starts", starts_path, "--speed", repr(speed)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
     print(f"[{model}, {devices} device(s)] compiling ...", file=sys.stderr, flush=True)
@@ -164,8 +160,8 @@ def main():
                     help="only the grid's first N starts, nearest the gait first (0: all)")
     ap.add_argument("--rtol", type=float, default=1e-6)
     ap.add_argument("--note", default="", help="free text saved with the results")
-    ap.add_argument("--tail-shrink", type=int, default=0,
-                    help="device_loop.TAIL_SHRINK in the child (0: the engine's own)")
+    ap.add_argument("--tail-lanes", type=int, default=0,
+                    help="the engine's tail_lanes (0: the engine's own)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--model", help=argparse.SUPPRESS)
@@ -196,7 +192,7 @@ def main():
     print_table(rows, args.note)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    name = "compile" + (f"_tail{args.tail_shrink}" if args.tail_shrink else "") + \
+    name = "compile" + (f"_tail{args.tail_lanes}" if args.tail_lanes else "") + \
         (f"_cells{args.cells}" if args.cells else "")
     path = out / f"{name}.json"
     path.write_text(json.dumps({

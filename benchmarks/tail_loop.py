@@ -1,12 +1,12 @@
-"""The engine's tail loop (`device_loop.TAIL_SHRINK`) for and against: compile time and warm
+"""The engine's tail loop (`Config.tail_lanes`) for and against: compile time and warm
 sweep time, with and without it, side by side in one process.
 
     python benchmarks/tail_loop.py [--model fmch] [--grids anchor paper] [--repeats 3]
 
-Once a device's queue is empty and at most lanes / TAIL_SHRINK walks are left, the engine
-moves them to a narrower loop; XLA then compiles the loop body twice. This script compiles
-the engine both ways (TAIL_SHRINK 8, the default, and 1: no tail loop; different lane counts,
-257 and 264, so that each is its own compilation), then times warm sweeps of the grids'
+Once a device's queue is empty and at most `tail_lanes` walks are left, the engine moves them
+to a narrower loop; XLA then compiles the loop body twice. This script compiles the engine
+both ways (the engine's tail width, `device_loop.tail_width`, and tail_lanes = lanes: no tail
+loop), then times warm sweeps of the grids'
 cells alternately, `repeats` times each. Prints the first call (compilation included) and
 the warm wall and CPU seconds of each; saves benchmarks/results/tail_loop.json.
 """
@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from basin import build, grid, starts, timed  # noqa: E402
 
-VARIANTS = {"tail loop (TAIL_SHRINK 8)": 8, "no tail loop (TAIL_SHRINK 1)": 1}
+VARIANTS = {"tail loop (the engine's width)": None, "no tail loop (tail_lanes 256)": 256}
 
 
 def main():
@@ -33,7 +33,6 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = ap.parse_args()
 
-    import btslip_jax.simulation.device_loop as device_loop
     from btslip_jax.analysis.gait import find_gait
     from btslip_jax.simulation.engine import walk_cells
 
@@ -43,15 +42,14 @@ def main():
     for name in args.grids:
         S0 = starts(model, gait.S, *grid(name))
 
-        def sweep(shrink, S0=S0):
-            device_loop.TAIL_SHRINK = shrink  # read when the engine is traced
-            return walk_cells(model, S0, target_speed=gait.speed, lanes=256 + shrink)[0]
+        def sweep(tail, S0=S0):
+            return walk_cells(model, S0, target_speed=gait.speed, tail_lanes=tail)[0]
 
-        first = {label: timed(lambda s=shrink: sweep(s))[1:] for label, shrink in VARIANTS.items()}
+        first = {label: timed(lambda t=tail: sweep(t))[1:] for label, tail in VARIANTS.items()}
         warm = {label: [] for label in VARIANTS}
         for _ in range(args.repeats):
-            for label, shrink in VARIANTS.items():
-                cells, wall, cpu = timed(lambda s=shrink: sweep(s))
+            for label, tail in VARIANTS.items():
+                cells, wall, cpu = timed(lambda t=tail: sweep(t))
                 warm[label].append({"wall_s": wall, "cpu_s": cpu,
                                     "walking_steps": int(cells.steps.sum())})
         for label in VARIANTS:

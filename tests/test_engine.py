@@ -89,12 +89,13 @@ def assert_same_walks(a, b, keep):
 
 
 def test_result_independent_of_lanes_and_slots(coarse_cells, coarse_margin):
-    """Few lanes and one event slot (lanes wait for slots, refill one by one): the same walks,
-    as every lane's walk depends on its own start state only (on the cells with a margin:
-    the batch width changes the last bits). (The cells of `basin` equal one-by-one walks:
-    tests/test_basin.py.)"""
+    """Few lanes and one event slot (lanes wait for slots, refill one by one), a tail of half
+    the lanes: the same walks, as every lane's walk depends on its own start state only (on
+    the cells with a margin: the batch width changes the last bits). (The cells of `basin`
+    equal one-by-one walks: tests/test_basin.py.)"""
     S0, cells = coarse_cells
-    narrow = walk_cells(MODEL, S0, target_speed=1.0, lanes=8, event_slots=1, refill_slots=1)[0]
+    narrow = walk_cells(MODEL, S0, target_speed=1.0, lanes=8, event_slots=1, refill_slots=1,
+                        tail_lanes=4)[0]
     assert narrow.waits.sum() > 0
     assert_same_walks(cells, narrow, coarse_margin)
 
@@ -248,6 +249,23 @@ def test_bad_input():
         walk_cells(MODEL, S_FMCH[None], rule="sometimes")
     with pytest.raises(ValueError, match="lanes"):
         walk_cells(MODEL, S_FMCH[None], lanes=0)
+    with pytest.raises(ValueError, match="tail_lanes"):
+        walk_cells(MODEL, S_FMCH[None], tail_lanes=0)
+
+
+def test_tail_width():
+    """The tail loop's lanes (`device_loop.tail_width`): lanes / 8 without neural states,
+    lanes / 4 with the lags' stages (nmF), a Config's own width, at most the lanes (then no
+    tail loop)."""
+    from btslip_jax.simulation.device_loop import tail_width
+    from btslip_jax.simulation.lane import Config
+    from btslip_jax.simulation.rk import TSIT5, TSIT5_LAGS
+
+    assert tail_width(Config(), TSIT5) == 32
+    assert tail_width(Config(), TSIT5_LAGS) == 64
+    assert tail_width(Config(lanes=4), TSIT5) == 1
+    assert tail_width(Config(tail_lanes=48), TSIT5_LAGS) == 48
+    assert tail_width(Config(lanes=16, tail_lanes=300), TSIT5) == 16
 
 
 # The session's compilation cache (tests/conftest.py): on one device the small sweep's program

@@ -38,9 +38,9 @@ def sweep_states(model, S0, steps=50, *, rule="settled", target_speed=None, chun
     """Walk from every row of S0: Float[N 5] (section states, perturbations in any direction)
     with the batched engine, in resumable chunks sharded over all devices
     (`btslip_jax.simulation.engine.walk_cells`, which takes the same arguments; engine: lanes,
-    event_slots, refill_slots, load_slots). Returns (dict of np arrays [N]: stable, steps, cause,
-    final_speed, and S: Float[N 5] the last section states; the sweep's info dict, with the
-    engine's work counters summed over the cells)."""
+    event_slots, refill_slots, load_slots, tail_lanes). Returns (dict of np arrays [N]: stable,
+    steps, cause, final_speed, and S: Float[N 5] the last section states; the sweep's info
+    dict, with the engine's work counters summed over the cells)."""
     from btslip_jax.simulation.engine import walk_cells
 
     cells, info = walk_cells(model, S0, steps=steps, rule=rule, target_speed=target_speed,

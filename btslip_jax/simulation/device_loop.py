@@ -33,7 +33,21 @@ from btslip_jax.simulation.phases import LOAD_PHASES, PHASES
 
 TAIL_SHRINK = 8
 """Once the queue is empty and at most lanes / TAIL_SHRINK walks are left, they are moved to a
-loop that many times narrower (the last walks would otherwise pay for every idle lane)."""
+loop that many times narrower (the last walks would otherwise pay for every idle lane); a
+device given at most that many cells compiles that narrow loop alone."""
+
+TAIL_SHRINK_LAGS = 4
+"""TAIL_SHRINK for models with neural states (nmF): their long walks (1,500 trial steps and
+more) keep more lanes busy once the queue is empty, so a wider tail starts sooner
+(docs/engine.md, "A wider tail for nmF")."""
+
+
+def tail_width(cfg: Config, method: rk.Method) -> int:
+    """Lanes of the loop that a device's last walks finish in: cfg.tail_lanes, or lanes /
+    TAIL_SHRINK (TAIL_SHRINK_LAGS for a method with `rk.Lags`), at most lanes."""
+    if cfg.tail_lanes is not None:
+        return min(cfg.tail_lanes, cfg.lanes)
+    return max(cfg.lanes // (TAIL_SHRINK if method.lags is None else TAIL_SHRINK_LAGS), 1)
 
 
 class Cells(NamedTuple):
@@ -319,13 +333,14 @@ def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, wind
     # without neural states a take-off's condition costs what the others do: every slot
     # samples every phase's
     J = K if dev.method.lags is None else min(cfg.load_slots, K)
-    L_tail = max(L // TAIL_SHRINK, 1)
+    # at most lanes / TAIL_SHRINK cells: every one starts at once; compile only a loop of
+    # that width
+    few = S0.shape[0] <= max(L // TAIL_SHRINK, 1)
+    L_tail = max(L // TAIL_SHRINK, 1) if few else tail_width(cfg, dev.method)
+    K_tail = max(K * L_tail // L, 1)  # the event slots in proportion
     R = min(R, L_tail)
-    # at most L_tail cells: every one starts at once, and the wide loop would hand them to
-    # the tail loop before its first iteration; compile only the tail loop
-    few = S0.shape[0] <= L_tail
     if few:
-        L, K, R = L_tail, max(K // TAIL_SHRINK, 1), 0
+        L, K, R = L_tail, K_tail, 0
     zero = jnp.zeros((), int)
     lanes = jax.vmap(lambda c: _fresh(dev, c), out_axes=1)(jnp.arange(L))
     out = jnp.zeros((dev.out.pack(example).shape[0], S0.shape[0]))
@@ -335,7 +350,7 @@ def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, wind
         s = jax.lax.while_loop(lambda s: cond(dev, s, L_tail),
                                lambda s: body(dev, s, K, R, J), s)
         s = _narrow(dev, s, L_tail)
-        K, R = max(K // TAIL_SHRINK, 1), 0  # the queue is empty
+        K, R = K_tail, 0  # the queue is empty
     # the narrow loop's few events: every slot samples every phase's (a wait is latency)
     s = jax.lax.while_loop(lambda s: cond(dev, s, None), lambda s: body(dev, s, K, R, K), s)
     return _lanewise(dev.out.unpack, s.out, out_axes=0)

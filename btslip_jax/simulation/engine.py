@@ -81,22 +81,26 @@ until the lanes outnumber the device's walks; see benchmarks/basin.py."""
 
 
 def make_params(model, *, steps=50, rule="settled", target_speed=None, band=0.05, window=10,
-                lanes=LANES, event_slots=None, refill_slots=None, load_slots=None) -> Params:
+                lanes=LANES, event_slots=None, refill_slots=None, load_slots=None,
+                tail_lanes=None) -> Params:
     """Params of `batch_fn` (see `walk_cells` for the arguments), validated. event_slots,
     refill_slots, load_slots default to lanes / 8, lanes / 16 and 3/8 of event_slots (an
-    event every ~9 solver steps, a third of them take-offs)."""
+    event every ~9 solver steps, a third of them take-offs); tail_lanes (None) to the
+    model's (`device_loop.tail_width`)."""
     event_slots = max(8, lanes // 8) if event_slots is None else event_slots
     refill_slots = max(4, lanes // 16) if refill_slots is None else refill_slots
     load_slots = max(1, 3 * event_slots // 8) if load_slots is None else load_slots
     check_rule(rule)
     for name, v in (("steps", steps), ("window", window), ("lanes", lanes),
                     ("event_slots", event_slots), ("refill_slots", refill_slots),
-                    ("load_slots", load_slots)):
+                    ("load_slots", load_slots), ("tail_lanes", 1 if tail_lanes is None
+                                                  else tail_lanes)):
         if int(v) != v or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     target = model.speed if target_speed is None else float(target_speed)
     cfg = Config(lanes=int(lanes), event_slots=int(event_slots), refill_slots=int(refill_slots),
-                 load_slots=int(load_slots))
+                 load_slots=int(load_slots),
+                 tail_lanes=None if tail_lanes is None else int(tail_lanes))
     arrays, form = eqx.partition(as_arrays(_without_solver(model)), eqx.is_array)
     return Params(arrays, Solver.of(model), jnp.asarray(int(steps)),
                   jnp.asarray(RULES.index(rule)), jnp.asarray(int(window)),
@@ -187,8 +191,8 @@ def walk_cells(model, S0, clock=None, *, chunk_size=None, checkpoint=None, progr
     clock: Float[N] preflex clocks (s; default the model's). options: steps (50), rule
     ("settled"), target_speed (m/s, default the model's), band (0.05), window (10): the
     stability reading (`walk.is_stable`); lanes (LANES), event_slots (lanes / 8),
-    refill_slots (lanes / 16), load_slots (3/8 of event_slots): the engine's widths per
-    device (module docstring).
+    refill_slots (lanes / 16), load_slots (3/8 of event_slots), tail_lanes (lanes / 8, or /
+    4 for models with neural states): the engine's widths per device (module docstring).
     chunk_size (default `chunk_for(N)`), checkpoint, progress, meta: as `simulation.sweep` (a
     checkpointed sweep stopped and started again resumes; the model (`model_meta`: its
     parameters and solver settings) and the engine's settings are added to meta, so a

@@ -44,13 +44,17 @@ class Config(NamedTuple):
     event_slots, refill_slots: lanes per iteration that may locate an event or start a new
     walk; load_slots: of the event slots, those that may locate an event on a condition
     that reads the forces (`needs_load`: a take-off, whose samples cost nmF a muscle torque
-    and the neural states' dense output each; read for models with neural states only).
-    (The steps per walk are traced: one compilation serves every step count.)"""
+    and the neural states' dense output each; read for models with neural states only);
+    tail_lanes: the width of the loop that the last walks finish in, once the queue is empty
+    (None: `device_loop.tail_width`'s, by the model; a sweep of at most lanes / 8 cells per
+    device compiles a loop of that width alone). (The steps per walk are traced: one
+    compilation serves every step count.)"""
 
     lanes: int = 256
     event_slots: int = 32
     refill_slots: int = 16
     load_slots: int = 12
+    tail_lanes: int | None = None
 
 
 class Solver(NamedTuple):
