@@ -10,7 +10,8 @@ basin starts of benchmarks/basin.py, from the model's gait; `engine.make_params`
 `engine.batch_fn`, one chunk of `engine.chunk_for(N)` cells sharded over the devices and
 padded with NaN rows, as `simulation.sweep` shards and pads it) and times, in seconds:
 ``jax.jit(batch_fn).trace(params, batch)`` (tracing), ``.lower()`` (lowering to StableHLO),
-``.compile()`` (XLA compilation), the first run and a second (warm) run of the executable.
+``.compile()`` (XLA compilation, with the engine's `sharding.compiler_options`), the first
+run and a second (warm) run of the executable.
 JAX's persistent compilation cache is off in that process (the command line turns it on,
 `app.cli.enable_compilation_cache`; the library never does), and every compilation cache
 event of `jax.monitoring` is counted and saved: no hit, so the figures are a cold start. From
@@ -88,7 +89,12 @@ def child(args):
     events = cache_events()
     from btslip_jax.analysis.basin import versions
     from btslip_jax.simulation.engine import batch_fn, chunk_for, make_params
-    from btslip_jax.simulation.sharding import batch_structs, cell_sharding, run_chunk
+    from btslip_jax.simulation.sharding import (
+        batch_structs,
+        cell_sharding,
+        compiler_options,
+        run_chunk,
+    )
     from btslip_jax.simulation.step import default_clock
 
     model = build(args.model, rtol=args.rtol, atol=args.rtol / 100)
@@ -103,7 +109,7 @@ def child(args):
     t = {}
     traced = stage(lambda: jax.jit(batch_fn).trace(params, structs), "trace", t)
     lowered = stage(traced.lower, "lower", t)
-    compiled = stage(lowered.compile, "compile", t)
+    compiled = stage(lambda: lowered.compile(compiler_options()), "compile", t)
 
     def run():
         return run_chunk(lambda b: compiled(params, b), leaves, in_tree, 0, n, batch, sharding,

@@ -41,6 +41,7 @@ def program(model, gait, S0, table, iterations):
 
     from btslip_jax.simulation import device_loop as dl
     from btslip_jax.simulation import engine
+    from btslip_jax.simulation.sharding import compiler_options
 
     p = engine.make_params(model, target_speed=gait.speed)
 
@@ -57,7 +58,7 @@ def program(model, gait, S0, table, iterations):
     if not table:  # read while tracing: the untabled method, each step its own weights
         dl.tabled = lambda model, method, ln: method
     try:
-        return jax.jit(run).lower(*args).compile(), args
+        return jax.jit(run).lower(*args).compile(compiler_options()), args
     finally:
         dl.tabled = tabled
 

@@ -115,6 +115,26 @@ def test_memory_released_after_a_compilation_not_after_a_cache_hit(monkeypatch):
     assert_tree_equal(result, jax.jit(FN)(inputs))
 
 
+def test_compiler_options_on_cpu(monkeypatch):
+    """A sweep compiles with 512-bit vectors on CPU (`sharding.CPU_OPTIONS`), unless XLA_FLAGS
+    sets the width itself; the options reach XLA (one that it does not know fails the
+    sweep's compilation)."""
+    from btslip_jax.simulation import sharding
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    assert sharding.compiler_options() == {"xla_cpu_prefer_vector_width": 512}
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX2 --xla_cpu_prefer_vector_width=256")
+    assert sharding.compiler_options() == {}
+    monkeypatch.delenv("XLA_FLAGS")
+    monkeypatch.setattr(sharding, "CPU_OPTIONS", {"xla_no_such_option": 1})
+
+    def fresh(batch):  # a function of its own: its sweep compiles
+        return FN(batch)
+
+    with pytest.raises(Exception, match="xla_no_such_option"):
+        sweep(fresh, make_inputs(8), chunk_size=8, progress=False)
+
+
 def test_auto_chunk_size():
     inputs = make_inputs(300)
     result, info = sweep(FN, inputs, progress=False)

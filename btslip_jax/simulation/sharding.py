@@ -3,6 +3,7 @@ aware) and one compiled executable for every chunk."""
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -78,20 +79,39 @@ holds many programs, more than a warm engine call of a small sweep (docs/engine.
 warm call's overhead")."""
 
 
+CPU_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
+"""XLA options of a sweep's compilation on CPU devices: vectors of 512 bits where the CPU has
+them (AVX-512; XLA prefers 256 by default, and a CPU without AVX-512 keeps its own width).
+The engine's sweeps run 11-16 % faster on the 2-core AMD EPYC (Zen 4), with the same walks
+bit for bit (docs/engine.md, "Vectors of 512 bits"). An option that XLA_FLAGS sets is left
+to it (e.g. --xla_cpu_prefer_vector_width=256, XLA's default)."""
+
+
+def compiler_options() -> dict:
+    """The options of `lower_and_compile` (`CPU_OPTIONS` on CPU devices, less those that
+    XLA_FLAGS sets; none on other platforms)."""
+    if jax.devices()[0].platform != "cpu":
+        return {}
+    flags = os.environ.get("XLA_FLAGS", "")
+    return {k: v for k, v in CPU_OPTIONS.items() if f"--{k}" not in flags}
+
+
 def lower_and_compile(fn: Callable, structs: PyTree, params: PyTree = None,
                       out_sharding: NamedSharding | None = None) -> tuple[Any, Any, float]:
     """(compiled, out_info, seconds) for ``jax.jit(fn)`` at the given input structs (called
     as ``fn(params, batch)`` when params is not None; the compiled function then takes
-    params too), its outputs placed by out_sharding (None: as fn leaves them). Memory is
-    released after a compilation (`RELEASE_AFTER_S`), not after a cache hit."""
+    params too), its outputs placed by out_sharding (None: as fn leaves them), compiled
+    with `compiler_options`. Memory is released after a compilation (`RELEASE_AFTER_S`),
+    not after a cache hit."""
     t0 = time.perf_counter()
     jitted = jax.jit(fn) if out_sharding is None else jax.jit(fn, out_shardings=out_sharding)
+    options = compiler_options()
     if params is None:
         lowered = jitted.lower(structs)
-        compiled = lowered.compile()
+        compiled = lowered.compile(options)
     else:
         lowered = jitted.lower(params, structs)
-        executable = lowered.compile()
+        executable = lowered.compile(options)
 
         def compiled(batch):
             return executable(params, batch)
