@@ -6,9 +6,9 @@ sweep time, with and without it, side by side in one process.
 Once a device's queue is empty and at most `tail_lanes` walks are left, the engine moves them
 to a narrower loop; XLA then compiles the loop body twice. This script compiles the engine
 both ways (the engine's tail width, `device_loop.tail_width`, and tail_lanes = lanes: no tail
-loop), then times warm sweeps of the grids'
-cells alternately, `repeats` times each. Prints the first call (compilation included) and
-the warm wall and CPU seconds of each; saves benchmarks/results/tail_loop.json.
+loop), then times warm sweeps of the grids' cells alternately, `repeats` times each. Prints
+the first call (compilation included) and the warm wall and CPU seconds of each; saves
+benchmarks/results/tail_loop.json.
 """
 
 import argparse
