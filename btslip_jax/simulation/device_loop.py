@@ -335,8 +335,9 @@ def run_device(model, cfg: Config, solver: Solver, S0, clock0, steps, rule, wind
     J = K if dev.method.lags is None else min(cfg.load_slots, K)
     # at most lanes / TAIL_SHRINK cells: every one starts at once; compile only a loop of
     # that width
-    few = S0.shape[0] <= max(L // TAIL_SHRINK, 1)
-    L_tail = max(L // TAIL_SHRINK, 1) if few else tail_width(cfg, dev.method)
+    narrow = max(L // TAIL_SHRINK, 1)
+    few = S0.shape[0] <= narrow
+    L_tail = narrow if few else tail_width(cfg, dev.method)
     K_tail = max(K * L_tail // L, 1)  # the event slots in proportion
     R = min(R, L_tail)
     if few:

@@ -91,10 +91,12 @@ def make_params(model, *, steps=50, rule="settled", target_speed=None, band=0.05
     refill_slots = max(4, lanes // 16) if refill_slots is None else refill_slots
     load_slots = max(1, 3 * event_slots // 8) if load_slots is None else load_slots
     check_rule(rule)
-    for name, v in (("steps", steps), ("window", window), ("lanes", lanes),
-                    ("event_slots", event_slots), ("refill_slots", refill_slots),
-                    ("load_slots", load_slots), ("tail_lanes", 1 if tail_lanes is None
-                                                  else tail_lanes)):
+    counts = [("steps", steps), ("window", window), ("lanes", lanes),
+              ("event_slots", event_slots), ("refill_slots", refill_slots),
+              ("load_slots", load_slots)]
+    if tail_lanes is not None:  # None: the model's (`device_loop.tail_width`)
+        counts.append(("tail_lanes", tail_lanes))
+    for name, v in counts:
         if int(v) != v or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     target = model.speed if target_speed is None else float(target_speed)
